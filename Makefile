@@ -1,0 +1,39 @@
+# Set-up is implicit: every target creates .venv on first use.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+ENV ?= halfcheetah
+ALGO ?= mairl
+SEED ?= 0
+SEEDS ?= 5
+RUN_DIR ?= runs/$(ENV)-$(ALGO)-s$(SEED)
+ARGS ?=
+
+.PHONY: venv train test expert sweep results clean
+
+$(BIN)/.installed: pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e ".[mujoco,test]"
+	touch $@
+
+venv: $(BIN)/.installed
+
+train: venv
+	$(BIN)/python -m mairl_jax.cli --env $(ENV) --algo $(ALGO) --seed $(SEED) --run-dir $(RUN_DIR) $(ARGS)
+
+test: venv
+	# pytest exit 5 (nothing collected) is a failure here, as is any other non-zero code.
+	JAX_PLATFORMS=cpu $(BIN)/python -m pytest tests $(ARGS)
+
+expert: venv
+	$(BIN)/python -m experiments.train_expert --env $(ENV) $(ARGS)
+
+sweep: venv
+	$(BIN)/python -m mairl_jax.sweep --env $(ENV) --algo $(ALGO) --seeds $(SEEDS) --run-dir runs/sweep-$(ENV)-$(ALGO) $(ARGS)
+
+results: venv
+	$(BIN)/python -m experiments.gridworld_results $(ARGS)
+
+clean:
+	rm -rf runs
