@@ -121,11 +121,11 @@ def test_sample_deterministic_shapes_and_rows_consistent(demos):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert not np.array_equal(np.asarray(a.obs), np.asarray(c.obs))
     # Every sampled row must be one whole transition: the same index was used for all fields.
-    rows = {tuple(np.concatenate([tr.obs[i], tr.act[i], tr.next_obs[i], tr.term[i : i + 1]]).tolist())
-            for i in range(tr.obs.shape[0])}
-    for i in range(64):
-        row = np.concatenate([a.obs[i], a.act[i], a.next_obs[i], a.term[i : i + 1]])
-        assert tuple(row.tolist()) in rows
+    def flat(t):  # [n, 2 * obs_dim + act_dim + 1]: one whole transition per row
+        return np.concatenate([np.asarray(t.obs), np.asarray(t.act), np.asarray(t.next_obs),
+                               np.asarray(t.term)[:, None]], axis=1)
+    rows = {tuple(r) for r in flat(tr).tolist()}
+    assert all(tuple(r) in rows for r in flat(a).tolist())
 
 
 # --- from_episodes validation --------------------------------------------------------------------------------------
@@ -276,11 +276,12 @@ def test_cli_inspect_good_and_bad_file(tmp_path, demos):
     assert "Traceback" not in out.stderr
 
 
-def test_cli_unknown_env_is_one_line_error(tmp_path, demos):
+def test_cli_unknown_env_is_one_line_error(tmp_path, demos, capsys):
+    # In-process (main() is what __main__ runs): a third interpreter start would cost seconds of jax import.
     good = tmp_path / "good.npz"
     data.save(good, demos)
-    out = _cli("inspect", good, "--env", "no-such-env")
-    assert out.returncode == 2
-    lines = out.stderr.splitlines()
+    assert data.main(["inspect", str(good), "--env", "no-such-env"]) == 2
+    out = capsys.readouterr()
+    assert out.out == ""
+    lines = out.err.splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: --env 'no-such-env'")
-    assert "Traceback" not in out.stderr
