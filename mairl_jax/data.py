@@ -40,7 +40,8 @@ from typing import Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
+
+from mairl_jax.types import Transitions
 
 FORMAT_VERSION = 1
 KEYS = ("format_version", "env", "ep_len", "obs", "act", "rew", "terminated")
@@ -379,20 +380,8 @@ def summary(demos: Demonstrations) -> dict:
 # Flat transitions for the discriminator.
 
 
-@struct.dataclass
-class ExpertTransitions:
-    """All steps of all episodes, flat: M = sum(ep_len).
-
-    obs: [M, obs_dim] s_t.
-    act: [M, act_dim] a_t.
-    next_obs: [M, obs_dim] true s_{t+1} within the episode (never the next episode's s_0).
-    term: [M] float32, 1.0 only on the last step of an episode whose terminated flag is True.
-    """
-
-    obs: jax.Array
-    act: jax.Array
-    next_obs: jax.Array
-    term: jax.Array
+# The expert batch is the project-wide transition container (obs [M,do], act [M,da], next_obs [M,do], term [M]).
+ExpertTransitions = Transitions
 
 
 def to_transitions(demos: Demonstrations) -> ExpertTransitions:

@@ -1,0 +1,306 @@
+"""Brax/MJX continuous-control envs (halfcheetah, ant) behind the project's functional Env interface.
+
+`BraxEnv(name, backend='mjx', episode_length=1000, differentiable=False, reset_mode='auto', **env_kwargs)`
+steps the RAW brax env (no EpisodeWrapper / AutoResetWrapper) and does its own time limit and auto-reset:
+
+- `reset(key) -> EnvState(obs [obs_dim] f32, t=0 i32, key, inner=brax.envs.State)`.
+- `step(state, action [act_dim]) -> (EnvState, StepOut)`: `term` = brax `done` (ant falling; halfcheetah never
+  terminates), `trunc` = (t + 1 >= episode_length) and not term, `StepOut.next_obs` = the TRUE pre-reset s_{t+1}.
+  On term or trunc the returned EnvState is a fresh episode: a new random initial state drawn from a split of
+  `state.key` (the env's own reset distribution), t = 0.
+
+`EnvState.inner` is the brax `State` (fields pipeline_state, obs, reward, done, metrics, info); for the mjx
+backend `inner.pipeline_state` is a `brax.mjx.base.State` (an `mjx.Data` plus q, qd, x, xd).
+
+Auto-reset cost. Under jax.vmap a `lax.cond` on a per-env predicate becomes a select that computes both
+branches, so whatever the reset computes is paid on EVERY step by every env. A full brax reset runs
+`mjx.forward` (collision + constraint solve), about a fifth of a 5-substep env step. The `cheap` reset
+(default for mjx, `reset_mode='auto'`) runs the env's own `reset` (same RNG use, same noise, same obs and
+metrics) with `pipeline_init` swapped for: take the stepped pipeline state, set qpos/qvel to the sampled ones,
+zero time/act/ctrl/qacc_warmstart (as mjx.make_data does), and recompute only kinematics + com_pos + com_vel, so
+`x`, `xd`, `q`, `qd` (all that the rewards, observations and the html viewer read) are exact. The remaining
+derived mjx fields (contacts, constraint rows, qacc, ...) are stale in the reset state only, and `mjx.step`
+recomputes all of them from qpos/qvel before using them; tests check that a step from a cheap reset equals a
+step from a full reset. Non-mjx backends use the full reset. Outside vmap the lax.cond really branches and the
+reset is only computed on done steps.
+
+Measured on the 2-core CPU dev machine (jax 0.10.2, brax 0.14.2, mujoco-mjx 3.17), 8 envs, jit(vmap(step)),
+lax.scan of 200 steps, steady state after compile (`python -m envs.brax_envs` reproduces this):
+
+                      halfcheetah                      ant
+  no reset            1.05 ms/step  7600 env-steps/s   2.55 ms/step  3140 env-steps/s
+  full reset (where)  1.26 ms/step  6350 env-steps/s   2.95 ms/step  2710 env-steps/s
+  cheap reset (used)  1.10 ms/step  7270 env-steps/s   2.60 ms/step  3080 env-steps/s
+  compile of the 200-step scan: ~15-20 s (halfcheetah), ~9-12 s (ant); reset jit: ~4 s.
+
+`differentiable=True` sets the MJX constraint solver to one iteration (`opt.iterations = 1`): reverse-mode
+AD through MJX's solver while_loop fails otherwise (brax's ant already uses 1 iteration on mjx).
+
+`to_html(env, states)` renders a rollout with brax.io.html (the viewer only needs each pipeline state's `x`).
+"""
+from __future__ import annotations
+
+import copy
+import time
+import warnings
+from typing import Any, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs.base import EnvSpec, EnvState, StepOut
+from envs.registry import register
+
+SUPPORTED = ("halfcheetah", "ant")
+BACKENDS = ("mjx", "generalized", "positional", "spring")
+
+
+class BraxEnv:
+    """One brax env (halfcheetah | ant) implementing envs.base.Env; vmap it for N envs."""
+
+    def __init__(
+        self,
+        name: str,
+        backend: str = "mjx",
+        episode_length: int = 1000,
+        differentiable: bool = False,
+        reset_mode: str = "auto",
+        **env_kwargs: Any,
+    ):
+        """name: brax env name; backend: mjx | generalized | positional | spring; episode_length: time limit
+        (a truncation); differentiable: make step reverse-mode differentiable (mjx: solver iterations = 1);
+        reset_mode: 'auto' (cheap for mjx, full otherwise) | 'cheap' (mjx only) | 'full'; env_kwargs: passed to
+        brax.envs.get_environment (e.g. reset_noise_scale, ctrl_cost_weight)."""
+        from brax import envs as brax_envs
+
+        if name not in SUPPORTED:
+            raise ValueError(f"BraxEnv supports {SUPPORTED}, got '{name}'")
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got '{backend}'")
+        if episode_length < 1:
+            raise ValueError(f"episode_length must be >= 1, got {episode_length}")
+        if reset_mode == "auto":
+            reset_mode = "cheap" if backend == "mjx" else "full"
+        if reset_mode not in ("cheap", "full") or (reset_mode == "cheap" and backend != "mjx"):
+            raise ValueError(f"reset_mode 'cheap' needs backend 'mjx'; got reset_mode={reset_mode!r}, {backend=}")
+
+        env = brax_envs.get_environment(name, backend=backend, **env_kwargs)
+        if differentiable and backend == "mjx":
+            env.sys = env.sys.tree_replace({"opt.iterations": 1})
+        self._env = env
+        self.backend = backend
+        self.reset_mode = reset_mode
+        obs_dim = env.observation_size
+        if not isinstance(obs_dim, int):
+            raise ValueError(f"expected a flat observation, got {obs_dim}")
+        self.spec = EnvSpec(
+            name=name,
+            obs_dim=int(obs_dim),
+            act_dim=int(env.action_size),
+            discrete=False,
+            episode_length=int(episode_length),
+            differentiable=bool(differentiable),
+        )
+        if reset_mode == "cheap":
+            # A shallow copy of the env whose pipeline_init is the kinematics-only init below; its reset()
+            # is the env's own (same RNG splits, noise, obs, metrics). It needs a template pipeline state.
+            self._cheap_env = copy.copy(env)
+        else:
+            self._cheap_env = None
+
+    # ----------------------------------------------------------------------------------------------
+    @property
+    def brax_env(self):
+        """The raw brax env (its `sys` is what brax.io.html and PPO need)."""
+        return self._env
+
+    @property
+    def sys(self):
+        return self._env.sys
+
+    def _wrap(self, key: jax.Array, bstate) -> EnvState:
+        return EnvState(
+            obs=bstate.obs.astype(jnp.float32),
+            t=jnp.zeros((), jnp.int32),
+            key=key,
+            inner=_canonical(bstate),
+        )
+
+    def reset(self, key: jax.Array) -> EnvState:
+        """New episode from PRNG key: EnvState(obs [obs_dim] f32, t=0, key, inner=brax State)."""
+        key, key_init = jax.random.split(key)
+        return self._wrap(key, self._env.reset(key_init))
+
+    def _reset_like(self, key: jax.Array, template) -> EnvState:
+        """Same distribution (and bit-identical obs) as reset(key), using the cheap init when enabled."""
+        if self._cheap_env is None:
+            return self.reset(key)
+        key, key_init = jax.random.split(key)
+        cheap = self._cheap_env
+        sys = self._env.sys
+        cheap.pipeline_init = lambda q, qd, act=None, ctrl=None: _cheap_mjx_init(sys, template, q, qd)
+        try:
+            bstate = cheap.reset(key_init)
+        finally:
+            del cheap.pipeline_init
+        return self._wrap(key, bstate)
+
+    def step(self, state: EnvState, action: jax.Array) -> tuple[EnvState, StepOut]:
+        """Advance one step with action [act_dim]; auto-resets on term or trunc (see module docstring)."""
+        inner = state.inner
+        # brax envs update state.metrics in place: give them a fresh dict so the caller's state is untouched.
+        inner = inner.replace(metrics=dict(inner.metrics), info=dict(inner.info))
+        nxt = self._env.step(inner, action)
+        nxt = _canonical(nxt)
+        next_obs = nxt.obs.astype(jnp.float32)
+        term = (nxt.done > 0).astype(jnp.float32)
+        t1 = state.t + 1
+        trunc = jnp.logical_and(t1 >= self.spec.episode_length, term == 0).astype(jnp.float32)
+        done = jnp.logical_or(term > 0, trunc > 0)
+        stepped = EnvState(obs=next_obs, t=t1, key=state.key, inner=nxt)
+        new_state = jax.lax.cond(
+            done,
+            lambda: self._reset_like(state.key, nxt.pipeline_state),
+            lambda: stepped,
+        )
+        out = StepOut(
+            next_obs=next_obs,
+            reward=nxt.reward.astype(jnp.float32),
+            term=term,
+            trunc=trunc,
+        )
+        return new_state, out
+
+
+def _canonical(bstate):
+    """Fix dtypes of the brax State's scalars so that reset and step states have identical pytree types."""
+    return bstate.replace(
+        reward=jnp.asarray(bstate.reward, jnp.float32),
+        done=jnp.asarray(bstate.done, jnp.float32),
+        metrics={k: jnp.asarray(v, jnp.float32) for k, v in bstate.metrics.items()},
+    )
+
+
+def _cheap_mjx_init(sys, template, q: jax.Array, qd: jax.Array):
+    """A brax mjx pipeline State at (q, qd) without mjx.forward: inputs as in mjx.make_data, then kinematics,
+    com_pos and com_vel (enough for x, xd). Every other derived field is recomputed by the next mjx.step."""
+    from brax.base import Motion, Transform
+    from mujoco import mjx
+
+    d = template.replace(
+        qpos=q,
+        qvel=qd,
+        time=jnp.zeros_like(template.time),
+        act=jnp.zeros_like(template.act),
+        ctrl=jnp.zeros_like(template.ctrl),
+        qacc_warmstart=jnp.zeros_like(template.qacc_warmstart),
+    )
+    d = mjx.kinematics(sys, d)
+    d = mjx.com_pos(sys, d)
+    d = mjx.com_vel(sys, d)
+    x = Transform(pos=d.xpos[1:], rot=d.xquat[1:])
+    cvel = Motion(vel=d.cvel[1:, 3:], ang=d.cvel[1:, :3])
+    offset = Transform.create(pos=d.xpos[1:, :] - d.subtree_com[sys.body_rootid[1:]])
+    xd = offset.vmap().do(cvel)
+    return d.replace(q=d.qpos, qd=d.qvel, x=x, xd=xd)
+
+
+# --------------------------------------------------------------------------------------------------
+def _pipeline_states(states) -> list:
+    """list of EnvState | brax State | pipeline state, or one such pytree stacked on a leading time axis ->
+    list of unbatched pipeline states (numpy leaves)."""
+    if not isinstance(states, (list, tuple)):
+        stacked = jax.device_get(states)
+        length = jax.tree_util.tree_leaves(stacked)[0].shape[0]
+        states = [jax.tree_util.tree_map(lambda x, i=i: x[i], stacked) for i in range(length)]
+    out = []
+    for s in states:
+        if isinstance(s, EnvState):
+            s = s.inner
+        s = getattr(s, "pipeline_state", s)
+        out.append(jax.device_get(s))
+    return out
+
+
+def to_html(env: BraxEnv, states: Sequence[Any] | Any, height: int = 480) -> str | None:
+    """HTML of a rollout for brax's web viewer, or None (with a warning) if rendering fails.
+
+    states: a list of unbatched EnvState (or brax State / pipeline state), or one EnvState stacked along a
+    leading time axis [T, ...] (pick one env of a batch first). The viewer loads its JS from a CDN."""
+    try:
+        from brax.io import html
+
+        pipeline_states = _pipeline_states(states)
+        for s in pipeline_states:
+            if np.ndim(s.x.pos) != 2:
+                raise ValueError(f"expected unbatched states (x.pos [nbody, 3]), got {np.shape(s.x.pos)}")
+        return html.render(env.sys, pipeline_states, height=height)
+    except Exception as e:  # rendering is a convenience: never kill a run for it
+        warnings.warn(f"brax html rendering failed ({type(e).__name__}: {e}); no rollout.html")
+        return None
+
+
+def save_html(path: str, env: BraxEnv, states) -> bool:
+    """Writes to_html(env, states) to path; returns False (nothing written) if rendering failed."""
+    text = to_html(env, states)
+    if text is None:
+        return False
+    with open(path, "w") as f:
+        f.write(text)
+    return True
+
+
+register("halfcheetah", lambda **kw: BraxEnv("halfcheetah", **kw))
+register("ant", lambda **kw: BraxEnv("ant", **kw))
+
+
+# --------------------------------------------------------------------------------------------------
+def benchmark(name: str, n_envs: int = 8, steps: int = 200, rounds: int = 5) -> list[dict]:
+    """Steady-state ms per vmapped env step of a jitted lax.scan rollout, for three step variants:
+    'none' (the raw brax step, no auto-reset logic), 'full' (auto-reset with brax's reset) and 'cheap' (the
+    default for mjx). episode_length = steps + 1, so no reset happens but the vmapped select is paid, as it
+    is on every step. Variants are timed interleaved (best of `rounds`) so that a busy machine biases none."""
+    variants = {}
+    for mode in ("none", "full", "cheap"):
+        env = BraxEnv(name, episode_length=steps + 1, reset_mode="full" if mode == "none" else mode)
+        keys = jax.random.split(jax.random.PRNGKey(0), n_envs)
+        t0 = time.perf_counter()
+        state = jax.block_until_ready(jax.jit(jax.vmap(env.reset))(keys))
+        t_reset = time.perf_counter() - t0
+        act = 0.3 * jnp.ones((n_envs, env.spec.act_dim))
+
+        if mode == "none":
+            def body(s, _, env=env, act=act):
+                inner = jax.vmap(env.brax_env.step)(s.inner, act)
+                return s.replace(inner=inner, obs=inner.obs), inner.reward
+        else:
+            def body(s, _, env=env, act=act):
+                s, out = jax.vmap(env.step)(s, act)
+                return s, out.reward
+
+        run = jax.jit(lambda s, body=body: jax.lax.scan(body, s, None, length=steps))
+        t0 = time.perf_counter()
+        compiled = run.lower(state).compile()
+        t_compile = time.perf_counter() - t0
+        jax.block_until_ready(compiled(state))
+        variants[mode] = dict(fn=compiled, state=state, compile_s=t_compile, reset_jit_s=t_reset, best=float("inf"))
+    for _ in range(rounds):
+        for v in variants.values():
+            t0 = time.perf_counter()
+            jax.block_until_ready(v["fn"](v["state"]))
+            v["best"] = min(v["best"], time.perf_counter() - t0)
+    rows = []
+    for mode, v in variants.items():
+        ms = 1e3 * v["best"] / steps
+        rows.append(dict(env=name, mode=mode, ms_per_step=round(ms, 3), env_steps_per_s=round(n_envs * 1e3 / ms),
+                         compile_s=round(v["compile_s"], 1), reset_jit_s=round(v["reset_jit_s"], 1)))
+    return rows
+
+
+if __name__ == "__main__":
+    import sys as _sys
+
+    for env_name in _sys.argv[1:] or SUPPORTED:
+        for row in benchmark(env_name):
+            print(row, flush=True)

@@ -1,0 +1,192 @@
+"""Frozen configuration dataclasses. Parsed by tyro in cli.py; never mutated after parsing.
+
+Presets (`paper`, `tiny`, `cpu`) give the defaults for an env; any field can then be overridden on the
+command line (`--train.horizon 20`, `--disc.lr 3e-4`).
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal, Optional
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyConfig:
+    hidden: int = 32
+    """Hidden units per layer of the policy MLP."""
+    depth: int = 2
+    """Hidden layers of the policy MLP."""
+    lr: float = 3e-4
+    """Adam learning rate of the policy."""
+    tanh_squash: bool = True
+    """Continuous envs: squash actions with tanh (log-prob includes the tanh correction)."""
+    init_log_std: float = -0.5
+    """Initial log standard deviation of the Gaussian policy."""
+    min_log_std: float = -5.0
+    """Lower clip of the log standard deviation."""
+    max_log_std: float = 1.0
+    """Upper clip of the log standard deviation."""
+    gumbel_tau: float = 1.0
+    """Discrete envs: Gumbel-softmax temperature of the straight-through estimator."""
+
+
+@dataclasses.dataclass(frozen=True)
+class DiscConfig:
+    hidden: int = 32
+    """Hidden units per layer of the g and h networks."""
+    depth: int = 2
+    """Hidden layers of the g and h networks."""
+    lr: float = 1e-3
+    """Adam learning rate of the discriminator."""
+    updates_per_iter: int = 1
+    """K_D: discriminator minibatch updates per iteration."""
+    batch: int = 512
+    """B: policy and expert transitions per discriminator minibatch (B of each)."""
+    ema: float = 0.05
+    """Rate of the exponential moving average of D's parameters that defines the REPORTED reward (1 = no averaging).
+    The policy always trains against the current D; the average only smooths the equilibrium noise of D."""
+    recent_iters: int = 1
+    """Policy transitions for D come from the newest this-many iterations of the buffer (0 = all of it)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class DynamicsConfig:
+    kind: Literal["attention", "mlp", "gru"] = "attention"
+    """Forward model F: attention over state/action tokens (MAIRL), or the MLP / GRU baselines."""
+    d_model: int = 64
+    """Attention: token width."""
+    heads: int = 4
+    """Attention: heads (d_k = d_v = d_model / heads)."""
+    hidden: int = 32
+    """MLP / GRU / token-decoder hidden width."""
+    lr: float = 1e-4
+    """Adam learning rate of F."""
+    loss: Literal["nll", "mse"] = "nll"
+    """Continuous envs: Gaussian NLL with a learned state-independent log sigma, or MSE."""
+    updates_per_iter: int = 1
+    """K_F: model minibatch updates per iteration."""
+    batch: int = 512
+    """Transitions per model minibatch."""
+    seq_len: int = 8
+    """GRU only: length of the training sequences (hidden state carried, reset at episode ends)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    num_envs: int = 64
+    """N: parallel environments."""
+    horizon: int = 100
+    """T: steps per iteration and per pathwise-gradient segment."""
+    iterations: int = 300
+    """Training iterations (each collects N*T env steps)."""
+    warmup_iters: int = 10
+    """Iterations that train only D and F before the first policy update."""
+    gamma: float = 0.99
+    """Discount, used in the policy objective and in the AIRL shaping term."""
+    entropy_weight: float = 0.1
+    """alpha: the policy maximises f - alpha * log pi (alpha = 1 is the AIRL optimum)."""
+    gradient: Literal["model", "imagined", "sim"] = "model"
+    """Pathwise gradient: model Jacobians on real values, rollouts inside F, or through the simulator."""
+    truncation: int = 0
+    """Cut the state gradient every k steps (0 = never inside a segment)."""
+    gate: float = 0.0
+    """Cut the model gradient at a step whose normalised one-step error |s' - F| exceeds this (0 = off)."""
+    imagined_horizon: int = 10
+    """H of the `imagined` mode."""
+    grad_clip: float = 10.0
+    """Global-norm clip of the policy gradient."""
+    buffer_size: int = 1_000_000
+    """Replay buffer capacity in transitions (rounded down to a multiple of num_envs)."""
+    float64: bool = False
+    """Run in float64 (sim mode over long horizons overflows in float32)."""
+    max_nonfinite: int = 20
+    """Halt after this many consecutive non-finite policy updates."""
+    iters_per_chunk: int = 10
+    """Iterations fused into one jitted chunk; logging and checkpoints happen between chunks."""
+    checkpoint_every: int = 5
+    """Chunks between checkpoints (a final one is always written)."""
+    eval_episodes: int = 100
+    """Evaluation episodes per evaluation (final evaluation and learning curve)."""
+    keep_checkpoints: int = 3
+    """Most recent checkpoints kept (plus the best by evaluation return)."""
+    fault_nan_grad_from: int = -1
+    """Testing aid: from this iteration on the policy gradient is replaced by NaN (-1 = off)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    env: str = "gridworld"
+    """Environment name (gridworld, halfcheetah, ant)."""
+    algo: Literal["mairl", "mgail", "bc", "gail", "airl", "gan_gcl", "maxent_irl", "lp_irl"] = "mairl"
+    """Algorithm."""
+    seed: int = 0
+    """Training seed: the run depends on it alone."""
+    reward_input: Literal["s", "s,a"] = "s"
+    """Inputs of the learned reward g: state only (transfers) or state-action."""
+    preset: Literal["paper", "tiny", "cpu"] = "paper"
+    """Defaults: the paper's configuration, a CI-sized one, or one sized for a CPU."""
+    run_dir: Optional[str] = None
+    """Run directory (config.json, metrics.jsonl, checkpoints/, plots, summary.json). Default runs/<env>-<algo>-s<seed>."""
+    demos: Optional[str] = None
+    """Expert demonstrations (npz). GridWorld generates them when unset; MuJoCo uses experiments/experts/<env>.npz."""
+    demo_episodes: int = 1000
+    """GridWorld: expert episodes to generate (or the most episodes to use from a file)."""
+    demo_steps: int = 20
+    """GridWorld: steps per generated episode (and the env's episode length)."""
+    demo_seed: int = 0
+    """GridWorld: seed of the generated demonstrations."""
+    reward_map: Optional[str] = None
+    """GridWorld: a .npy file with a 5x5 reward map (default: the shipped map)."""
+    backend: str = "mjx"
+    """Brax envs: physics backend (mjx, generalized, positional, spring)."""
+    force_new: bool = False
+    """Start over in an existing run directory made with another config (deletes its checkpoints)."""
+    policy: PolicyConfig = PolicyConfig()
+    disc: DiscConfig = DiscConfig()
+    dynamics: DynamicsConfig = DynamicsConfig()
+    train: TrainConfig = TrainConfig()
+
+
+def preset_config(env: str, preset: str, **top) -> Config:
+    """Default Config for an env and preset; `top` sets top-level fields (env, algo, seed, ...)."""
+    if env == "gridworld":
+        train = TrainConfig(
+            num_envs=64, horizon=20, iterations=300, warmup_iters=10, gamma=0.9, buffer_size=64 * 20 * 50,
+            eval_episodes=1000, iters_per_chunk=10, checkpoint_every=5,
+        )
+        dyn = DynamicsConfig(lr=1e-3, updates_per_iter=2)
+        disc = DiscConfig(updates_per_iter=1)
+        pol = PolicyConfig(lr=1e-3)
+        if preset == "tiny":
+            train = dataclasses.replace(train, num_envs=16, iterations=60, warmup_iters=5, iters_per_chunk=10,
+                                        eval_episodes=200, buffer_size=16 * 20 * 50)
+            disc = dataclasses.replace(disc, batch=128)
+            dyn = dataclasses.replace(dyn, batch=128, d_model=32)
+        return Config(env=env, preset=preset, policy=pol, disc=disc, dynamics=dyn, train=train, **top)
+    # Continuous control (brax): the paper's sizes on a GPU, smaller batches on a CPU.
+    train = TrainConfig(num_envs=256, horizon=100, iterations=300, warmup_iters=10, gamma=0.99,
+                        buffer_size=1_000_000, eval_episodes=100, iters_per_chunk=5, checkpoint_every=4)
+    cfg = Config(env=env, preset=preset, train=train, demo_episodes=50, demo_steps=1000, **top)
+    if preset == "cpu":
+        cfg = dataclasses.replace(cfg, train=dataclasses.replace(
+            train, num_envs=16, horizon=50, iterations=200, buffer_size=200_000, eval_episodes=4, iters_per_chunk=2))
+    if preset == "tiny":
+        cfg = dataclasses.replace(
+            cfg,
+            train=dataclasses.replace(train, num_envs=4, horizon=8, iterations=4, warmup_iters=2, buffer_size=4096,
+                                      eval_episodes=2, iters_per_chunk=2, checkpoint_every=1),
+            disc=dataclasses.replace(cfg.disc, batch=32),
+            dynamics=dataclasses.replace(cfg.dynamics, batch=32, d_model=16),
+        )
+    return cfg
+
+
+def to_dict(cfg: Config) -> dict:
+    """JSON-ready nested dict of a Config."""
+    return dataclasses.asdict(cfg)
+
+
+def from_dict(d: dict) -> Config:
+    """Inverse of to_dict."""
+    sections = {"policy": PolicyConfig, "disc": DiscConfig, "dynamics": DynamicsConfig, "train": TrainConfig}
+    kw = {k: (sections[k](**v) if k in sections else v) for k, v in d.items()}
+    return Config(**kw)

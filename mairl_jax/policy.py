@@ -1,0 +1,106 @@
+"""Policies with reparameterised sampling: a = act(params, obs, eps) for noise eps drawn by `noise`.
+
+Replaying stored noise through `act` reproduces a collected action exactly while giving its pathwise
+derivative. Gaussian (optionally tanh-squashed) for continuous envs; Gumbel-softmax straight-through for
+discrete ones (the env receives the one-hot argmax; gradients flow through the soft sample).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from mairl_jax.config import PolicyConfig
+from mairl_jax.networks import MLP
+
+_LOG_2PI = jnp.log(2.0 * jnp.pi)
+
+
+class _PolicyNet(nn.Module):
+    cfg: PolicyConfig
+    out: int
+
+    @nn.compact
+    def __call__(self, obs_n: jax.Array) -> jax.Array:
+        return MLP(self.cfg.hidden, self.cfg.depth, self.out, out_scale=0.01)(obs_n)
+
+
+@dataclasses.dataclass(frozen=True)
+class Policy:
+    """Stateless policy description; parameters are passed explicitly. Inputs are normalised obs [..., do]."""
+
+    cfg: PolicyConfig
+    act_dim: int
+    discrete: bool
+
+    @property
+    def net(self) -> _PolicyNet:
+        return _PolicyNet(self.cfg, self.act_dim if self.discrete else 2 * self.act_dim)
+
+    def init(self, key: jax.Array, obs_dim: int):
+        """Parameters for obs of length obs_dim."""
+        return self.net.init(key, jnp.zeros((obs_dim,)))
+
+    def noise(self, key: jax.Array, batch_shape: tuple) -> jax.Array:
+        """eps [*batch_shape, act_dim]: standard normal (continuous) or standard Gumbel (discrete)."""
+        shape = (*batch_shape, self.act_dim)
+        return jax.random.gumbel(key, shape) if self.discrete else jax.random.normal(key, shape)
+
+    def act(self, params, obs_n: jax.Array, eps: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Reparameterised action and its log-prob: obs_n [..., do], eps [..., da] -> ([..., da], [...])."""
+        out = self.net.apply(params, obs_n)
+        if self.discrete:
+            return gumbel_straight_through(out, eps, self.cfg.gumbel_tau)
+        mu, log_std = self._gaussian(out)
+        u = mu + jnp.exp(log_std) * eps
+        logp = jnp.sum(-0.5 * eps**2 - log_std - 0.5 * _LOG_2PI, axis=-1)
+        if not self.cfg.tanh_squash:
+            return u, logp
+        return jnp.tanh(u), logp - jnp.sum(_log_tanh_jacobian(u), axis=-1)
+
+    def log_prob(self, params, obs_n: jax.Array, action: jax.Array) -> jax.Array:
+        """log pi(action | obs): obs_n [..., do], action [..., da] (one-hot if discrete) -> [...]."""
+        out = self.net.apply(params, obs_n)
+        if self.discrete:
+            return jnp.sum(action * jax.nn.log_softmax(out), axis=-1)
+        mu, log_std = self._gaussian(out)
+        u = jnp.arctanh(jnp.clip(action, -1 + 1e-6, 1 - 1e-6)) if self.cfg.tanh_squash else action
+        eps = (u - mu) * jnp.exp(-log_std)
+        logp = jnp.sum(-0.5 * eps**2 - log_std - 0.5 * _LOG_2PI, axis=-1)
+        return logp - jnp.sum(_log_tanh_jacobian(u), axis=-1) if self.cfg.tanh_squash else logp
+
+    def mode(self, params, obs_n: jax.Array) -> jax.Array:
+        """Deterministic action [..., da]: the mean (squashed) or the most likely one-hot action."""
+        out = self.net.apply(params, obs_n)
+        if self.discrete:
+            return jax.nn.one_hot(jnp.argmax(out, -1), self.act_dim)
+        mu, _ = self._gaussian(out)
+        return jnp.tanh(mu) if self.cfg.tanh_squash else mu
+
+    def logits(self, params, obs_n: jax.Array) -> jax.Array:
+        """Discrete only: action logits [..., da]."""
+        return self.net.apply(params, obs_n)
+
+    def probs(self, params, obs_n: jax.Array) -> jax.Array:
+        """Discrete only: action probabilities [..., da]."""
+        return jax.nn.softmax(self.net.apply(params, obs_n), -1)
+
+    def _gaussian(self, out: jax.Array) -> tuple[jax.Array, jax.Array]:
+        mu, raw = jnp.split(out, 2, axis=-1)
+        log_std = jnp.clip(self.cfg.init_log_std + raw, self.cfg.min_log_std, self.cfg.max_log_std)
+        return mu, log_std
+
+
+def gumbel_straight_through(logits: jax.Array, gumbel: jax.Array, tau: float):
+    """(action [..., da], log pi [...]). Forward: one-hot argmax of (logits + gumbel); backward: gradient of softmax((logits + gumbel) / tau)."""
+    y_soft = jax.nn.softmax((logits + gumbel) / tau, axis=-1)
+    y_hard = jax.nn.one_hot(jnp.argmax(y_soft, -1), logits.shape[-1])
+    y = y_soft + jax.lax.stop_gradient(y_hard - y_soft)
+    return y, jnp.sum(y * jax.nn.log_softmax(logits), axis=-1)
+
+
+def _log_tanh_jacobian(u: jax.Array) -> jax.Array:
+    # log(1 - tanh(u)^2), written stably: 2 * (log 2 - u - softplus(-2u)).
+    return 2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u))

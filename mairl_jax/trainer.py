@@ -1,0 +1,197 @@
+"""MAIRL training: init(key, expert) -> TrainState; update(state, expert) -> (state, metrics); jitted chunks.
+
+One iteration: collect T steps of N envs (no gradient) -> add to the ring buffer -> K_F model updates ->
+K_D discriminator updates -> one pathwise policy update (after the warm-up). In `sim` mode the policy
+gradient comes with the collection (a differentiable rollout through the simulator) and uses D before this
+iteration's D update.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from envs.base import Env
+from mairl_jax import buffer as rb
+from mairl_jax import normalizer
+from mairl_jax.config import Config
+from mairl_jax.data import sample as sample_expert
+from mairl_jax.discriminator import AirlDiscriminator, bce_loss, logit
+from mairl_jax.dynamics import DynamicsModel
+from mairl_jax.optim import guarded_step
+from mairl_jax.policy import Policy
+from mairl_jax.rollout import PathwiseSpec, collect, model_objective, network_fns, sim_objective, tabular_fns
+from mairl_jax.state import TrainState
+from mairl_jax.types import Rollout, Transitions
+
+sg = jax.lax.stop_gradient
+
+
+def disc_loss(disc_params, disc: AirlDiscriminator, policy: Policy, policy_params, norm, pol: Transitions,
+              exp: Transitions):
+    """AIRL BCE on B policy [B] and B expert [B] transitions; log pi of both under the current policy (no grad)."""
+    def logits(b):
+        obs_n, act_n = norm.obs(b.obs), norm.act(b.act)
+        logp = sg(policy.log_prob(policy_params, obs_n, b.act))
+        return logit(disc.f(disc_params, obs_n, act_n, norm.obs(b.next_obs), b.term), logp)
+
+    l_exp, l_pol = logits(exp), logits(pol)
+    loss = bce_loss(l_exp, l_pol)
+    return loss, {"disc_loss": loss, "disc_acc_expert": jnp.mean(l_exp > 0), "disc_acc_policy": jnp.mean(l_pol < 0)}
+
+
+@dataclasses.dataclass(frozen=True)
+class Mairl:
+    """The algorithm bound to a config and an env (static); data and state are arguments."""
+
+    cfg: Config
+    env: Env
+
+    @property
+    def policy(self) -> Policy:
+        return Policy(self.cfg.policy, self.env.spec.act_dim, self.env.spec.discrete)
+
+    @property
+    def disc(self) -> AirlDiscriminator:
+        return AirlDiscriminator(self.cfg.disc, self.cfg.reward_input == "s", self.cfg.train.gamma)
+
+    @property
+    def dynamics(self) -> DynamicsModel:
+        s = self.env.spec
+        return DynamicsModel(self.cfg.dynamics, s.obs_dim, s.act_dim, s.discrete)
+
+    @property
+    def pathwise(self) -> PathwiseSpec:
+        t = self.cfg.train
+        imagined = t.gradient == "imagined"
+        return PathwiseSpec(gamma=t.gamma, entropy_weight=t.entropy_weight, gate=t.gate, imagined=imagined,
+                            truncation=t.imagined_horizon if imagined else t.truncation)
+
+    def optimizers(self):
+        """(policy, disc, dynamics) optax transformations."""
+        c = self.cfg
+        pol = optax.chain(optax.clip_by_global_norm(c.train.grad_clip), optax.adam(c.policy.lr))
+        return pol, optax.adam(c.disc.lr), optax.adam(c.dynamics.lr)
+
+    def init(self, key: jax.Array, expert: Transitions) -> TrainState:
+        """Fresh state from a PRNG key; expert [M] transitions give the normaliser."""
+        s, t = self.env.spec, self.cfg.train
+        key, k_pol, k_disc, k_dyn, k_env = jax.random.split(key, 5)
+        norm = normalizer.fit(expert.obs, expert.act, expert.next_obs, enabled=not s.discrete)
+        tx_pol, tx_disc, tx_dyn = self.optimizers()
+        pol_p = self.policy.init(k_pol, s.obs_dim)
+        disc_p = self.disc.init(k_disc, s.obs_dim, s.act_dim)
+        dyn_p = self.dynamics.init(k_dyn)
+        zero = jnp.int32(0)
+        return TrainState(
+            policy_params=pol_p, policy_opt=tx_pol.init(pol_p), disc_params=disc_p, disc_opt=tx_disc.init(disc_p),
+            disc_ema=disc_p,
+            dyn_params=dyn_p, dyn_opt=tx_dyn.init(dyn_p),
+            buffer=rb.init(t.buffer_size, t.num_envs, s.obs_dim, s.act_dim),
+            env_state=jax.vmap(self.env.reset)(jax.random.split(k_env, t.num_envs)),
+            norm=norm, key=key, iteration=zero, env_steps=zero, nonfinite=zero, nonfinite_streak=zero,
+        )
+
+    # --- the pieces of one iteration -------------------------------------------------------------------
+    def update_dynamics(self, state: TrainState, key: jax.Array):
+        """K_F minibatch updates of F on the buffer. Returns (state, metrics)."""
+        dyn, cfg = self.dynamics, self.cfg.dynamics
+        tx = self.optimizers()[2]
+
+        def one(carry, k):
+            params, opt = carry
+            if cfg.kind == "gru":
+                seq, done = rb.sample_sequences(state.buffer, k, cfg.batch, cfg.seq_len)
+                loss_fn = lambda p: dyn.sequence_loss(p, seq, done, state.norm)
+            else:
+                batch = rb.sample(state.buffer, k, cfg.batch)
+                loss_fn = lambda p: dyn.loss(p, batch, state.norm)
+            (_, m), grads = jax.value_and_grad(loss_fn, has_aux=True)(params)
+            params, opt, _ = guarded_step(tx, params, opt, grads)
+            return (params, opt), m
+
+        (params, opt), m = jax.lax.scan(one, (state.dyn_params, state.dyn_opt), jax.random.split(key, cfg.updates_per_iter))
+        return state.replace(dyn_params=params, dyn_opt=opt), jax.tree.map(jnp.mean, m)
+
+    def update_disc(self, state: TrainState, key: jax.Array, expert: Transitions):
+        """K_D minibatch updates of D on B policy + B expert transitions. Returns (state, metrics)."""
+        cfg, tx = self.cfg.disc, self.optimizers()[1]
+
+        def one(carry, k):
+            params, opt = carry
+            k_pol, k_exp = jax.random.split(k)
+            pol = rb.sample(state.buffer, k_pol, cfg.batch, cfg.recent_iters * self.cfg.train.horizon)
+            exp = sample_expert(k_exp, expert, cfg.batch)
+            loss_fn = functools.partial(disc_loss, disc=self.disc, policy=self.policy,
+                                        policy_params=state.policy_params, norm=state.norm, pol=pol, exp=exp)
+            (_, m), grads = jax.value_and_grad(loss_fn, has_aux=True)(params)
+            params, opt, _ = guarded_step(tx, params, opt, grads)
+            return (params, opt), m
+
+        (params, opt), m = jax.lax.scan(one, (state.disc_params, state.disc_opt), jax.random.split(key, cfg.updates_per_iter))
+        ema = optax.incremental_update(params, state.disc_ema, cfg.ema)
+        return state.replace(disc_params=params, disc_opt=opt, disc_ema=ema), jax.tree.map(jnp.mean, m)
+
+    def policy_grad(self, state: TrainState, rollout: Rollout):
+        """Gradient of -J (model / imagined modes) w.r.t. the policy. Returns (grads, metrics)."""
+        make_fns = tabular_fns if self.env.spec.discrete else network_fns
+        carry0 = self.dynamics.initial_carry(rollout.obs.shape[1:2])
+
+        def loss_fn(p):
+            fns = make_fns(p, state.dyn_params, state.disc_params, state.norm, self.policy, self.dynamics, self.disc)
+            obj, m = model_objective(fns, rollout, state.norm, carry0, self.pathwise)
+            return -obj, m
+
+        (loss, m), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.policy_params)
+        return grads, {**m, "policy_loss": loss}
+
+    def apply_policy_grad(self, state: TrainState, grads):
+        """Clipped Adam step after the warm-up; non-finite gradients are skipped and counted."""
+        t = self.cfg.train
+        if t.fault_nan_grad_from >= 0:  # testing aid: poison the gradient from a given iteration on
+            poison = jnp.where(state.iteration >= t.fault_nan_grad_from, jnp.nan, 1.0)
+            grads = jax.tree.map(lambda g: g * poison, grads)
+        params, opt, finite = guarded_step(self.optimizers()[0], state.policy_params, state.policy_opt, grads)
+        active = state.iteration >= t.warmup_iters
+        pick = lambda new, old: jax.tree.map(lambda a, b: jnp.where(active, a, b), new, old)
+        skipped = (active & ~finite).astype(jnp.int32)
+        state = state.replace(policy_params=pick(params, state.policy_params), policy_opt=pick(opt, state.policy_opt),
+                              nonfinite=state.nonfinite + skipped,
+                              nonfinite_streak=jnp.where(skipped > 0, state.nonfinite_streak + 1, 0))
+        return state, {"grad_norm": optax.global_norm(grads), "policy_updated": (active & finite).astype(jnp.float32)}
+
+    def update(self, state: TrainState, expert: Transitions):
+        """One training iteration. Returns (state, metrics dict of scalars)."""
+        t = self.cfg.train
+        key, k_col, k_dyn, k_disc = jax.random.split(state.key, 4)
+        if t.gradient == "sim":
+            def loss_fn(p):
+                obj, aux = sim_objective(p, state.disc_params, self.env, state.env_state, k_col, t.horizon,
+                                         state.norm, self.policy, self.disc, self.pathwise)
+                return -obj, aux
+            (loss, (env_state, rollout, m_pol)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.policy_params)
+            m_pol = {**m_pol, "policy_loss": loss}
+        else:
+            env_state, rollout = collect(self.env, self.policy, state.norm, state.policy_params, state.env_state,
+                                         k_col, t.horizon)
+        n_steps = rollout.reward.size
+        state = state.replace(key=key, env_state=env_state, buffer=rb.add(state.buffer, rollout),
+                              env_steps=state.env_steps + n_steps)
+        state, m_dyn = self.update_dynamics(state, k_dyn)
+        state, m_disc = self.update_disc(state, k_disc, expert)
+        if t.gradient != "sim":
+            grads, m_pol = self.policy_grad(state, rollout)
+        state, m_apply = self.apply_policy_grad(state, grads)
+        state = state.replace(iteration=state.iteration + 1)
+        metrics = {**m_dyn, **m_disc, **m_pol, **m_apply, "true_reward": jnp.mean(rollout.reward),
+                   "nonfinite": state.nonfinite, "nonfinite_streak": state.nonfinite_streak}
+        return state, metrics
+
+    def make_chunk(self):
+        """jit(scan(update)) over cfg.train.iters_per_chunk iterations: (state, expert) -> (state, metrics [K])."""
+        def chunk(state, expert):
+            return jax.lax.scan(lambda s, _: self.update(s, expert), state, None, length=self.cfg.train.iters_per_chunk)
+        return jax.jit(chunk)
