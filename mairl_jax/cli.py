@@ -1,0 +1,71 @@
+"""Command line: `python -m mairl_jax.cli --env gridworld --algo mairl --reward-input s --seed 0 --run-dir DIR`.
+
+The only module that reads argv. `--preset` and `--env` pick the defaults (paper / tiny / cpu); every other
+field can be overridden (`--train.iterations 100`). `--help` documents every field. Errors are one line,
+exit code 2.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+
+import tyro
+
+from mairl_jax.config import Config, preset_config
+
+
+def auto_preset(env: str) -> str:
+    """`paper` on a GPU or for GridWorld; `cpu` for MuJoCo envs on a CPU-only machine."""
+    if env == "gridworld":
+        return "paper"
+    import jax
+
+    return "paper" if jax.default_backend() == "gpu" else "cpu"
+
+
+def parse(argv: list[str]) -> Config:
+    """Two passes: env/preset/algo/seed choose the defaults, then tyro parses everything over them."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--env", default="gridworld")
+    pre.add_argument("--preset", default=None)
+    known, _ = pre.parse_known_args(argv)
+    preset = known.preset or auto_preset(known.env)
+    default = preset_config(known.env, preset)
+    cfg = tyro.cli(Config, default=default, args=argv, description=__doc__)
+    if cfg.run_dir is None:
+        cfg = dataclasses.replace(cfg, run_dir=f"runs/{cfg.env}-{cfg.algo}-s{cfg.seed}")
+    return cfg
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the process exit code."""
+    from mairl_jax.checkpoint import CheckpointError, ConfigMismatchError
+    from mairl_jax.data import DemoError
+    from mairl_jax.runner import RunError, run
+
+    cfg = parse(sys.argv[1:] if argv is None else argv)
+    if cfg.algo not in ("mairl",):
+        from mairl_jax.baselines import dispatch
+        runner = dispatch.runner_for(cfg.algo)
+    else:
+        runner = run
+    try:
+        summary = runner(cfg)
+    except ConfigMismatchError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except (DemoError, CheckpointError, RunError, ValueError) as err:
+        print(f"error: {str(err).splitlines()[0]}", file=sys.stderr)
+        return 2 if not isinstance(err, RunError) else 3
+    except KeyboardInterrupt:
+        print(f"interrupted: checkpoint written in {cfg.run_dir}/checkpoints; run the same command to resume",
+              file=sys.stderr)
+        return 130
+    keys = ("normalized_return", "return_mean", "reward_pearson", "reward_epic", "wall_s", "state_digest")
+    print("summary: " + " ".join(f"{k}={summary[k]}" for k in keys if k in summary), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,69 @@
+"""Evaluation: episode returns of a policy (stochastic or mean action) and GridWorld reward recovery."""
+from __future__ import annotations
+
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs.base import Env
+from mairl_jax import metrics as M
+
+
+def episode_returns(env: Env, act_fn: Callable, key: jax.Array, episodes: int) -> jax.Array:
+    """True return of one full episode per env, from fresh resets: returns [episodes].
+
+    act_fn(obs [E, do], key) -> action [E, da]. Steps after a termination are masked out.
+    """
+    key_reset, key_act = jax.random.split(key)
+    states = jax.vmap(env.reset)(jax.random.split(key_reset, episodes))
+
+    def step(carry, k):
+        states, alive, total = carry
+        states, out = jax.vmap(env.step)(states, act_fn(states.obs, k))
+        total = total + alive * out.reward
+        return (states, alive * (1.0 - jnp.maximum(out.term, out.trunc)), total), None
+
+    init = (states, jnp.ones(episodes), jnp.zeros(episodes))
+    (_, _, total), _ = jax.lax.scan(step, init, jax.random.split(key_act, env.spec.episode_length))
+    return total
+
+
+def policy_act_fn(policy, params, norm, deterministic: bool) -> Callable:
+    """act_fn for episode_returns from a Policy: the mean/most likely action, or a sample."""
+    if deterministic:
+        return lambda obs, k: policy.mode(params, norm.obs(obs))
+    return lambda obs, k: policy.act(params, norm.obs(obs), policy.noise(k, obs.shape[:1]))[0]
+
+
+def random_act_fn(spec) -> Callable:
+    """Uniform random actions: one-hot of a uniform index (discrete) or uniform in [-1, 1]."""
+    if spec.discrete:
+        return lambda obs, k: jax.nn.one_hot(jax.random.randint(k, obs.shape[:1], 0, spec.act_dim), spec.act_dim)
+    return lambda obs, k: jax.random.uniform(k, (obs.shape[0], spec.act_dim), minval=-1.0, maxval=1.0)
+
+
+def tabular_act_fn(pi: np.ndarray) -> Callable:
+    """act_fn sampling from a tabular policy pi [S, A] over one-hot observations."""
+    logits = jnp.log(jnp.asarray(pi) + 1e-30)
+    return lambda obs, k: jax.nn.one_hot(jax.random.categorical(k, obs @ logits), pi.shape[1])
+
+
+def learned_state_reward(disc, disc_params, norm, num_states: int, num_actions: int) -> np.ndarray:
+    """g on every one-hot (cell, action): [S, A] (constant over A for a state-only reward)."""
+    cells = jnp.repeat(jnp.eye(num_states), num_actions, axis=0)
+    acts = jnp.tile(jnp.eye(num_actions), (num_states, 1))
+    g = disc.g(disc_params, norm.obs(cells), norm.act(acts))
+    return np.asarray(g).reshape(num_states, num_actions)
+
+
+def reward_recovery(true_s: np.ndarray, learned_sa: np.ndarray, gamma: float) -> dict:
+    """Pearson of the action-averaged learned reward vs the true r(s) [S], and EPIC of R(s,a,s') tables."""
+    num_s, num_a = learned_sa.shape
+    true_sas = M.state_reward_to_sas(true_s, num_a)
+    learned_sas = np.broadcast_to(learned_sa[:, :, None], (num_s, num_a, num_s))
+    return {
+        "reward_pearson": M.pearson(learned_sa.mean(1), true_s),
+        "reward_epic": M.epic_distance(true_sas, learned_sas, gamma),
+    }

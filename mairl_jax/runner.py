@@ -1,0 +1,180 @@
+"""The host loop of a run: set-up, resume, jitted chunks, logging, checkpoints, final evaluation and files.
+
+Writes into the run directory: config.json, metrics.jsonl, checkpoints/, demos.npz (GridWorld),
+learning_curve.png, reward_heatmaps.png (GridWorld), summary.json.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import signal
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from envs import registry
+from mairl_jax import checkpoint as ckpt
+from mairl_jax import data, evaluate, plots
+from mairl_jax.config import Config, to_dict
+from mairl_jax.logging import JsonlSink, Progress
+from mairl_jax.trainer import Mairl
+
+EXPERTS_DIR = Path(__file__).resolve().parent.parent / "experiments" / "experts"
+
+
+class RunError(RuntimeError):
+    """A run cannot start or had to stop; the message is one line for the user."""
+
+
+def make_env(cfg: Config):
+    """The env of a config."""
+    if cfg.env == "gridworld":
+        return registry.make("gridworld", reward_map=cfg.reward_map, episode_length=cfg.demo_steps)
+    return registry.make(cfg.env, backend=cfg.backend, differentiable=cfg.train.gradient == "sim")
+
+
+def expert_demos(cfg: Config, env) -> data.Demonstrations:
+    """Demonstrations: cfg.demos if given; GridWorld generates them from the soft-VI expert (seeded)."""
+    spec = env.spec
+    if cfg.demos is None and cfg.env == "gridworld":
+        from envs import gridworld as gw
+        episodes = gw.sample_episodes(gw.expert_policy(env, cfg.train.gamma), env, cfg.demo_seed,
+                                      cfg.demo_episodes, cfg.demo_steps)
+        return data.from_episodes("gridworld", episodes)
+    path = cfg.demos or EXPERTS_DIR / f"{cfg.env}.npz"
+    demos = data.load(path, obs_dim=spec.obs_dim, act_dim=spec.act_dim, env=cfg.env)
+    if demos.num_episodes > cfg.demo_episodes:
+        demos = data.from_episodes(demos.env, [(*demos.episode(i), bool(demos.terminated[i]))
+                                               for i in range(cfg.demo_episodes)])
+    return demos
+
+
+def reference_returns(cfg: Config, env, demos: data.Demonstrations, key) -> tuple[float, float]:
+    """(expert_return, random_return) on the same evaluator as the policy (GridWorld) or from the expert's meta."""
+    rand = float(np.mean(evaluate.episode_returns(env, evaluate.random_act_fn(env.spec), key, cfg.train.eval_episodes)))
+    if cfg.env == "gridworld":
+        from envs import gridworld as gw
+        act = evaluate.tabular_act_fn(gw.expert_policy(env, cfg.train.gamma))
+        return float(np.mean(evaluate.episode_returns(env, act, key, cfg.train.eval_episodes))), rand
+    meta = EXPERTS_DIR / f"{cfg.env}_meta.json"
+    if meta.exists():
+        m = json.loads(meta.read_text())
+        return float(m["expert_return_mean"]), float(m.get("random_return_mean", rand))
+    return float(np.mean(demos.returns())), rand
+
+
+@dataclasses.dataclass
+class _Stop:
+    """Set by SIGTERM/SIGINT; the loop checkpoints and exits at the next chunk boundary."""
+
+    requested: bool = False
+
+    def __call__(self, signum, frame):
+        self.requested = True
+
+
+def prepare_run_dir(cfg: Config) -> Path:
+    """Creates the run dir; refuses a config change unless --force-new (which clears the old run)."""
+    run_dir = Path(cfg.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if cfg.force_new:
+        shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)
+        for name in ("metrics.jsonl", "summary.json", "config.json"):
+            (run_dir / name).unlink(missing_ok=True)
+    as_dict = to_dict(dataclasses.replace(cfg, force_new=False))
+    ckpt.check_config(run_dir, as_dict)
+    ckpt.write_config(run_dir, as_dict)
+    return run_dir
+
+
+def run(cfg: Config) -> dict:
+    """Trains (or resumes) the run of cfg to cfg.train.iterations, evaluates, writes files. Returns the summary."""
+    t = cfg.train
+    if t.iterations % t.iters_per_chunk:
+        raise RunError(f"train.iterations ({t.iterations}) must be a multiple of train.iters_per_chunk ({t.iters_per_chunk})")
+    run_dir = prepare_run_dir(cfg)
+    env = make_env(cfg)
+    demos = expert_demos(cfg, env)
+    if cfg.env == "gridworld":
+        data.save(run_dir / "demos.npz", demos)
+    expert = data.to_transitions(demos)
+    algo = Mairl(cfg, env)
+    key_init, key_eval = jax.random.split(jax.random.PRNGKey(cfg.seed))
+    state = algo.init(key_init, expert)
+    store = ckpt.CheckpointStore(run_dir / "checkpoints", max_to_keep=t.keep_checkpoints)
+    restored = store.restore_latest(state)
+    if restored is not None:
+        state = restored[1]
+        print(f"resumed from iteration {int(state.iteration)} ({run_dir / 'checkpoints'})", flush=True)
+    sink = JsonlSink(run_dir / "metrics.jsonl", int(state.iteration) if restored else None)
+    wall0 = sink.rows[-1]["wall_s"] if sink.rows else 0.0
+    summary = _train_loop(cfg, algo, state, expert, store, sink, key_eval, wall0)
+    store.close()
+    return summary
+
+
+def _train_loop(cfg, algo, state, expert, store, sink, key_eval, wall0) -> dict:
+    t = cfg.train
+    chunk = algo.make_chunk()
+    eval_fn = jax.jit(lambda s, k: evaluate.episode_returns(
+        algo.env, evaluate.policy_act_fn(algo.policy, s.policy_params, s.norm, False), k, t.eval_episodes))
+    stop = _Stop()
+    old = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGINT)}
+    progress, start, n_chunks = Progress(t.iterations, int(state.iteration)), time.time(), 0
+    try:
+        while int(state.iteration) < t.iterations:
+            state, m = chunk(state, expert)
+            n_chunks += 1
+            it = int(state.iteration)
+            returns = np.asarray(eval_fn(state, jax.random.fold_in(key_eval, it)))
+            row = {"iteration": it, "env_steps": int(state.env_steps), "wall_s": wall0 + time.time() - start,
+                   "return_mean": float(returns.mean()), **{k: float(np.asarray(v)[-1]) for k, v in m.items()}}
+            sink.write(row)
+            progress.update(it, {k: row[k] for k in ("return_mean", "disc_loss", "dyn_loss", "model_err", "nonfinite")})
+            if int(state.nonfinite_streak) >= t.max_nonfinite:
+                raise RunError(f"halted at iteration {it}: {int(state.nonfinite_streak)} non-finite policy updates in a "
+                               f"row (grad_norm={row['grad_norm']}); last good checkpoint: step {store.steps()[-1] if store.steps() else 'none'}")
+            if stop.requested or n_chunks % t.checkpoint_every == 0 or it >= t.iterations:
+                store.save(it, state, metrics={"return_mean": row["return_mean"]}, score=row["return_mean"])
+            if stop.requested:
+                raise KeyboardInterrupt
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    return finalize(cfg, algo, state, sink, key_eval)
+
+
+def finalize(cfg: Config, algo: Mairl, state, sink: JsonlSink, key_eval) -> dict:
+    """Final evaluation (stochastic and mean action), plots and summary.json."""
+    t, env, run_dir = cfg.train, algo.env, Path(cfg.run_dir)
+    demos_key, k_sto, k_det = jax.random.split(jax.random.fold_in(key_eval, 10**6), 3)
+    expert_ret, random_ret = reference_returns(cfg, env, None if cfg.env == "gridworld" else expert_demos(cfg, env), demos_key)
+    ret = {}
+    for name, det, k in (("", False, k_sto), ("_mean_action", True, k_det)):
+        act = evaluate.policy_act_fn(algo.policy, state.policy_params, state.norm, det)
+        ret[name] = np.asarray(jax.jit(lambda k: evaluate.episode_returns(env, act, k, t.eval_episodes))(k))
+    norm = lambda r: (r - random_ret) / (expert_ret - random_ret)
+    summary = {
+        "env": cfg.env, "algo": cfg.algo, "reward_input": cfg.reward_input, "seed": cfg.seed, "gradient": t.gradient,
+        "iterations": int(state.iteration), "env_steps": int(state.env_steps),
+        "wall_s": sink.rows[-1]["wall_s"] if sink.rows else 0.0,
+        "return_mean": float(ret[""].mean()), "return_std": float(ret[""].std()),
+        "return_mean_action": float(ret["_mean_action"].mean()),
+        "expert_return": expert_ret, "random_return": random_ret,
+        "normalized_return": float(norm(ret[""].mean())),
+        "normalized_return_mean_action": float(norm(ret["_mean_action"].mean())),
+        "nonfinite_updates": int(state.nonfinite), "state_digest": ckpt.state_digest(state),
+    }
+    plots.learning_curve(sink.rows, run_dir / "learning_curve.png",
+                         keys=("return_mean", "disc_loss", "dyn_loss", "model_err"))
+    if cfg.env == "gridworld":
+        learned = evaluate.learned_state_reward(algo.disc, state.disc_ema, state.norm, env.spec.obs_dim, env.spec.act_dim)
+        true_s = env.reward_map.reshape(-1)
+        summary.update(evaluate.reward_recovery(true_s, learned, t.gamma))
+        plots.reward_heatmaps(env.reward_map, learned.mean(1).reshape(env.reward_map.shape),
+                              run_dir / "reward_heatmaps.png", title=f"MAIRL({cfg.reward_input}) seed {cfg.seed}")
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
