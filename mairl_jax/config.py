@@ -160,10 +160,11 @@ def preset_config(env: str, preset: str, **top) -> Config:
         disc = DiscConfig(updates_per_iter=5, ema=0.02)
         pol = PolicyConfig(lr=1e-3)
         if preset == "tiny":
-            train = dataclasses.replace(train, num_envs=16, iterations=60, warmup_iters=5, iters_per_chunk=10,
+            pol = dataclasses.replace(pol, lr=3e-3)
+            train = dataclasses.replace(train, num_envs=16, iterations=120, warmup_iters=5, iters_per_chunk=20,
                                         eval_episodes=200, buffer_size=16 * 20 * 50)
             disc = dataclasses.replace(disc, batch=128)
-            dyn = dataclasses.replace(dyn, batch=128, d_model=32)
+            dyn = dataclasses.replace(dyn, batch=128, d_model=32, lr=3e-3, updates_per_iter=4)
         return Config(env=env, preset=preset, policy=pol, disc=disc, dynamics=dyn, train=train, **top)
     # Continuous control (brax): the paper's sizes on a GPU, smaller batches on a CPU.
     train = TrainConfig(num_envs=256, horizon=100, iterations=300, warmup_iters=10, gamma=0.99,

@@ -1,0 +1,280 @@
+"""GAIL and AIRL with a PPO generator (algos `gail`, `airl`), plus the adversarial-PPO loop GAN-GCL reuses.
+
+One iteration: PPO collects T steps of N envs -> K_D discriminator minibatch updates on B policy transitions
+(from this iteration's rollout) and B expert transitions -> PPO update on the reward of the updated, frozen
+discriminator. During the first train.warmup_iters iterations only D trains.
+
+- GAIL: D(s, a) = sigmoid(l(s, a)), an MLP on [s, a]; BCE with expert label 1; reward -log(1 - D) = softplus(l).
+  D's output is no reward estimate (at the optimum D = 1/2 everywhere): no reward recovery is reported.
+- AIRL: the core's AirlDiscriminator (g(s) or g(s, a) by --reward-input, shaping h) trained with the core's
+  trainer.disc_loss; reward = discriminator.generator_reward(f, log pi, alpha = train.entropy_weight);
+  the reported reward is g of the moving average of D's parameters (disc.ema), as for MAIRL.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any, Protocol
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from envs.base import Env
+from mairl_jax import evaluate, normalizer
+from mairl_jax.baselines.dispatch import Harness, run_loop, start
+from mairl_jax.baselines.ppo import Ppo, PpoState, ppo_config
+from mairl_jax.config import Config, DiscConfig
+from mairl_jax.data import sample as sample_expert
+from mairl_jax.discriminator import AirlDiscriminator, bce_loss, generator_reward
+from mairl_jax.networks import MLP
+from mairl_jax.optim import guarded_step
+from mairl_jax.policy import Policy
+from mairl_jax.trainer import disc_loss as airl_disc_loss
+from mairl_jax.types import Rollout, Transitions
+
+sg = jax.lax.stop_gradient
+
+_GRID = {"train": {"iterations": 200, "iters_per_chunk": 20, "warmup_iters": 2},
+         "disc": {"updates_per_iter": 2, "batch": 256}}
+_GRID_TINY = {"train": {"num_envs": 32, "iterations": 60, "iters_per_chunk": 20, "warmup_iters": 2,
+                        "eval_episodes": 200},
+              "disc": {"updates_per_iter": 2, "batch": 256}}
+PRESETS = {
+    ("gail", "gridworld", "paper"): _GRID, ("gail", "gridworld", "tiny"): _GRID_TINY,
+    ("airl", "gridworld", "paper"): {**_GRID, "disc": {**_GRID["disc"], "ema": 0.05}},
+    ("airl", "gridworld", "tiny"): _GRID_TINY,
+}
+# PPO settings that are not Config fields, per (algo, env); anything else takes PpoConfig's defaults.
+PPO_SETTINGS = {
+    ("gail", "gridworld"): dict(ent_coef=0.01, epochs=4, minibatches=4),
+    ("airl", "gridworld"): dict(ent_coef=0.0, epochs=4, minibatches=4),  # the entropy is in the reward (alpha)
+}
+
+
+# --- discriminators --------------------------------------------------------------------------------------
+class _GailNet(nn.Module):
+    cfg: DiscConfig
+
+    @nn.compact
+    def __call__(self, obs_n, act_n):
+        return MLP(self.cfg.hidden, self.cfg.depth, 1)(jnp.concatenate([obs_n, act_n], -1))[..., 0]
+
+
+@dataclasses.dataclass(frozen=True)
+class GailDiscriminator:
+    """D(s, a) = sigmoid(logit(s, a)) (probability of the expert); inputs normalised [..., do], [..., da].
+
+    Also exposes the core's discriminator interface (f, g, h, gamma) with f = g = the GAIL reward and h = 0, so
+    that rollout.network_fns / tabular_fns replay it unchanged (MGAIL).
+    """
+
+    cfg: DiscConfig
+    gamma: float = 0.0  # unused: no shaping term
+
+    @property
+    def net(self) -> _GailNet:
+        return _GailNet(self.cfg)
+
+    def init(self, key: jax.Array, obs_dim: int, act_dim: int):
+        return self.net.init(key, jnp.zeros((obs_dim,)), jnp.zeros((act_dim,)))
+
+    def logit(self, params, obs_n, act_n) -> jax.Array:
+        """[...]: log D - log(1 - D)."""
+        return self.net.apply(params, obs_n, act_n)
+
+    def reward(self, params, obs_n, act_n) -> jax.Array:
+        """GAIL's generator reward -log(1 - D) = softplus(logit) [...]."""
+        return jax.nn.softplus(self.logit(params, obs_n, act_n))
+
+    def f(self, params, obs_n, act_n, next_obs_n, term) -> jax.Array:
+        return self.reward(params, obs_n, act_n)
+
+    def g(self, params, obs_n, act_n) -> jax.Array:
+        return self.reward(params, obs_n, act_n)
+
+    def h(self, params, obs_n) -> jax.Array:
+        return jnp.zeros(obs_n.shape[:-1])
+
+
+def gail_loss(params, disc: GailDiscriminator, norm, pol: Transitions, exp: Transitions):
+    """BCE of D on B policy [B] and B expert [B] transitions (expert label 1). Returns (loss, metrics)."""
+    l_exp = disc.logit(params, norm.obs(exp.obs), norm.act(exp.act))
+    l_pol = disc.logit(params, norm.obs(pol.obs), norm.act(pol.act))
+    loss = bce_loss(l_exp, l_pol)
+    return loss, {"disc_loss": loss, "disc_acc_expert": jnp.mean(l_exp > 0), "disc_acc_policy": jnp.mean(l_pol < 0)}
+
+
+def sample_rollout(key: jax.Array, rollout: Rollout, n: int) -> Transitions:
+    """n transitions drawn uniformly (with replacement) from a rollout [T, N]: leaves [n, ...]."""
+    t, num = rollout.term.shape
+    k_t, k_n = jax.random.split(key)
+    i, j = jax.random.randint(k_t, (n,), 0, t), jax.random.randint(k_n, (n,), 0, num)
+    return Transitions(obs=rollout.obs[i, j], act=rollout.act[i, j], next_obs=rollout.next_obs[i, j],
+                       term=rollout.term[i, j])
+
+
+class AdversarialCritic(Protocol):
+    """What the adversarial-PPO loop needs from a discriminator (parameters explicit, jittable)."""
+
+    recovers_reward: bool  # learned_reward is defined (GridWorld reward recovery is reported)
+
+    def init(self, key, obs_dim: int, act_dim: int): ...
+
+    def loss(self, params, policy_params, norm, rollout: Rollout, expert, key) -> tuple[jax.Array, dict]:
+        """D's loss on policy samples from rollout [T, N] and expert samples; returns (loss, metrics)."""
+
+    def reward(self, params, norm, obs, act, next_obs, term, logp) -> jax.Array:
+        """The generator's reward [T, N] (PPO's reward_fn with D's parameters bound)."""
+
+    def learned_reward(self, params, norm, num_states: int, num_actions: int):
+        """GridWorld: the recovered reward [S, A], or None."""
+
+
+@dataclasses.dataclass(frozen=True)
+class GailCritic:
+    disc: GailDiscriminator
+    batch: int
+    recovers_reward = False
+
+    def init(self, key, obs_dim, act_dim):
+        return self.disc.init(key, obs_dim, act_dim)
+
+    def loss(self, params, policy_params, norm, rollout, expert, key):
+        k_pol, k_exp = jax.random.split(key)
+        return gail_loss(params, self.disc, norm, sample_rollout(k_pol, rollout, self.batch),
+                         sample_expert(k_exp, expert, self.batch))
+
+    def reward(self, params, norm, obs, act, next_obs, term, logp):
+        return self.disc.reward(params, norm.obs(obs), norm.act(act))
+
+    def learned_reward(self, params, norm, num_states, num_actions):
+        return None
+
+
+@dataclasses.dataclass(frozen=True)
+class AirlCritic:
+    disc: AirlDiscriminator
+    policy: Policy
+    batch: int
+    entropy_weight: float
+    recovers_reward = True
+
+    def init(self, key, obs_dim, act_dim):
+        return self.disc.init(key, obs_dim, act_dim)
+
+    def loss(self, params, policy_params, norm, rollout, expert, key):
+        k_pol, k_exp = jax.random.split(key)
+        return airl_disc_loss(params, self.disc, self.policy, policy_params, norm,
+                              sample_rollout(k_pol, rollout, self.batch), sample_expert(k_exp, expert, self.batch))
+
+    def reward(self, params, norm, obs, act, next_obs, term, logp):
+        f = self.disc.f(params, norm.obs(obs), norm.act(act), norm.obs(next_obs), term)
+        return generator_reward(f, logp, self.entropy_weight)
+
+    def learned_reward(self, params, norm, num_states, num_actions):
+        return evaluate.learned_state_reward(self.disc, params, norm, num_states, num_actions)
+
+
+# --- the adversarial-PPO loop -------------------------------------------------------------------------------
+@struct.dataclass
+class AdvState:
+    """PPO's state, D's parameters, Adam state and moving average, counters."""
+
+    ppo: PpoState
+    disc_params: Any
+    disc_opt: Any
+    disc_ema: Any
+    iteration: jax.Array  # [] int32
+    key: jax.Array
+
+    @property
+    def env_steps(self) -> jax.Array:
+        return self.ppo.env_steps
+
+
+@dataclasses.dataclass(frozen=True)
+class AdversarialPpo:
+    """collect -> K_D updates of D -> PPO on D's reward (after the warm-up). Static; state is an argument."""
+
+    cfg: Config
+    ppo: Ppo
+    critic: Any  # AdversarialCritic
+
+    @property
+    def tx(self):
+        return optax.adam(self.cfg.disc.lr)
+
+    def init(self, key: jax.Array, expert: Transitions) -> AdvState:
+        k_ppo, k_disc, key = jax.random.split(key, 3)
+        spec = self.ppo.env.spec
+        norm = normalizer.fit(expert.obs, expert.act, expert.next_obs, enabled=not spec.discrete)
+        params = self.critic.init(k_disc, spec.obs_dim, spec.act_dim)
+        return AdvState(ppo=self.ppo.init(k_ppo, norm), disc_params=params, disc_opt=self.tx.init(params),
+                        disc_ema=params, iteration=jnp.int32(0), key=key)
+
+    def update_disc(self, state: AdvState, rollout: Rollout, expert, key: jax.Array):
+        c = self.cfg.disc
+        pp, norm = state.ppo.policy_params, state.ppo.norm
+
+        def one(carry, k):
+            params, opt = carry
+            (_, m), grads = jax.value_and_grad(self.critic.loss, has_aux=True)(params, pp, norm, rollout, expert, k)
+            params, opt, _ = guarded_step(self.tx, params, opt, grads)
+            return (params, opt), m
+
+        (params, opt), m = jax.lax.scan(one, (state.disc_params, state.disc_opt), jax.random.split(key, c.updates_per_iter))
+        ema = optax.incremental_update(params, state.disc_ema, c.ema)
+        return state.replace(disc_params=params, disc_opt=opt, disc_ema=ema), jax.tree.map(jnp.mean, m)
+
+    def update(self, state: AdvState, expert):
+        """One iteration. Returns (state, metrics of scalars)."""
+        key, k_disc = jax.random.split(state.key)
+        ppo_state, rollout = self.ppo.collect(state.ppo)
+        state, m_disc = self.update_disc(state.replace(ppo=ppo_state, key=key), rollout, expert, k_disc)
+        reward = self.critic.reward(sg(state.disc_params), ppo_state.norm, rollout.obs, rollout.act,
+                                    rollout.next_obs, rollout.term, rollout.logp)
+        new_ppo, m_ppo = self.ppo.update(ppo_state, rollout, reward)
+        active = state.iteration >= self.cfg.train.warmup_iters
+        ppo_state = jax.tree.map(lambda a, b: jnp.where(active, a, b), new_ppo, ppo_state)
+        state = state.replace(ppo=ppo_state, iteration=state.iteration + 1)
+        return state, {**m_disc, **m_ppo, "true_reward": jnp.mean(rollout.reward)}
+
+    def make_chunk(self):
+        def chunk(state, expert):
+            return jax.lax.scan(lambda s, _: self.update(s, expert), state, None, length=self.cfg.train.iters_per_chunk)
+        return jax.jit(chunk)
+
+
+def adversarial_harness(cfg: Config, env: Env, expert, critic, title: str, ppo_settings: dict) -> Harness:
+    """Harness of an adversarial-PPO method (GAIL, AIRL, GAN-GCL) for dispatch.run_loop."""
+    policy = Policy(cfg.policy, env.spec.act_dim, env.spec.discrete)
+    algo = AdversarialPpo(cfg, Ppo(ppo_config(cfg, **ppo_settings), policy, env), critic)
+    spec = env.spec
+    learned = None
+    if critic.recovers_reward:
+        learned = lambda s: critic.learned_reward(s.disc_ema, s.ppo.norm, spec.obs_dim, spec.act_dim)
+    return Harness(
+        title=title, init=lambda k: algo.init(k, expert), chunk=algo.make_chunk(),
+        act_fn=lambda s, det: evaluate.policy_act_fn(policy, s.ppo.policy_params, s.ppo.norm, det),
+        learned_reward=learned, curve_keys=("return_mean", "disc_loss", "ppo_reward", "ppo_entropy"))
+
+
+def harness(cfg: Config, env: Env, expert: Transitions) -> Harness:
+    """GAIL or AIRL (by cfg.algo) for dispatch.run_loop."""
+    settings = PPO_SETTINGS.get((cfg.algo, cfg.env), {})
+    policy = Policy(cfg.policy, env.spec.act_dim, env.spec.discrete)
+    if cfg.algo == "gail":
+        critic = GailCritic(GailDiscriminator(cfg.disc), cfg.disc.batch)
+        return adversarial_harness(cfg, env, expert, critic, "GAIL", settings)
+    disc = AirlDiscriminator(cfg.disc, cfg.reward_input == "s", cfg.train.gamma)
+    critic = AirlCritic(disc, policy, cfg.disc.batch, cfg.train.entropy_weight)
+    return adversarial_harness(cfg, env, expert, critic, f"AIRL({cfg.reward_input})", settings)
+
+
+def run(cfg: Config) -> dict:
+    """Trains GAIL or AIRL (cfg.algo) with a PPO generator and writes the run directory. Returns the summary."""
+    cfg, env, demos, expert = start(cfg)
+    return run_loop(cfg, env, demos, expert, harness(cfg, env, expert))

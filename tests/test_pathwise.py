@@ -1,0 +1,104 @@
+"""jax.grad through the model-mode scan equals the explicit SVG(inf) backward recursion (with dr/ds')."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+from mairl_jax.config import DiscConfig, DynamicsConfig, PolicyConfig
+from mairl_jax.discriminator import AirlDiscriminator
+from mairl_jax.dynamics import DynamicsModel
+from mairl_jax.normalizer import fit
+from mairl_jax.policy import Policy
+from mairl_jax.rollout import PathwiseSpec, model_objective, network_fns
+from mairl_jax.types import Rollout
+
+T, N, DO, DA, GAMMA, ALPHA = 5, 3, 3, 2, 0.9, 0.1
+
+
+def _setup():
+    keys = jax.random.split(jax.random.PRNGKey(0), 8)
+    policy = Policy(PolicyConfig(hidden=8), DA, discrete=False)
+    dyn = DynamicsModel(DynamicsConfig(kind="mlp", hidden=8), DO, DA, discrete=False)
+    disc = AirlDiscriminator(DiscConfig(hidden=8), state_only=False, gamma=GAMMA)
+    pp, dp, cp = policy.init(keys[0], DO), dyn.init(keys[1]), disc.init(keys[2], DO, DA)
+    # Perturb the policy so that its output is far from its near-zero init.
+    pp = jax.tree.map(lambda x, k: x + 0.3 * jax.random.normal(k, x.shape), pp,
+                      jax.tree.unflatten(jax.tree.structure(pp), list(jax.random.split(keys[3], len(jax.tree.leaves(pp))))))
+    eps = jax.random.normal(keys[4], (T, N, DA))
+    true_step = lambda s, a: jnp.tanh(s @ jnp.array([[0.9, 0.1, 0.0], [0.0, 0.8, 0.3], [0.2, 0.0, 0.7]])
+                                      + a @ jnp.array([[0.5, -0.2, 0.1], [0.0, 0.4, -0.3]]))
+    norm = fit(jax.random.normal(keys[5], (50, DO)), jax.random.normal(keys[6], (50, DA)),
+               jax.random.normal(keys[7], (50, DO)))
+    obs, acts, nexts, logps = [], [], [], []
+    s = jax.random.normal(keys[5], (N, DO))
+    for t in range(T):
+        a, lp = policy.act(pp, norm.obs(s), eps[t])
+        s2 = true_step(s, a)
+        obs.append(s); acts.append(a); nexts.append(s2); logps.append(lp)
+        s = s2
+    z = jnp.zeros((T, N))
+    rollout = Rollout(obs=jnp.stack(obs), act=jnp.stack(acts), eps=eps, logp=jnp.stack(logps),
+                      next_obs=jnp.stack(nexts), reward=z, term=z, trunc=z)
+    return policy, dyn, disc, pp, dp, cp, norm, rollout
+
+
+def _scan_grad(policy, dyn, disc, pp, dp, cp, norm, rollout):
+    spec = PathwiseSpec(gamma=GAMMA, entropy_weight=ALPHA)
+    carry0 = dyn.initial_carry((N,))
+    loss = lambda p: model_objective(network_fns(p, dp, cp, norm, policy, dyn, disc), rollout, norm, carry0, spec)[0]
+    return jax.grad(loss)(pp)
+
+
+def _recursion_grad(policy, dyn, disc, pp, dp, cp, norm, rollout, keep_ds_next=True):
+    """Explicit backward recursion for one env at a time, with local Jacobians at the real values."""
+    theta, unravel = ravel_pytree(pp)
+    carry = dyn.initial_carry(())
+    pi = lambda s, th, e: policy.act(unravel(th), norm.obs(s), e)[0]
+    logp = lambda s, th, e: policy.act(unravel(th), norm.obs(s), e)[1]
+    model = lambda s, a: dyn.predict_next(dp, carry, s, a, norm)[1]
+    reward = lambda s, a, s2: disc.f(cp, norm.obs(s), norm.act(a), norm.obs(s2), 0.0)
+    total = jnp.zeros_like(theta)
+    for n in range(N):
+        lam_next = jnp.zeros(DO)  # dJ/ds_{t+1} through the future
+        grad = jnp.zeros_like(theta)
+        for t in reversed(range(T)):
+            s, e, s2 = rollout.obs[t, n], rollout.eps[t, n], rollout.next_obs[t, n]
+            a = pi(s, theta, e)
+            w = GAMMA**t
+            pi_s, pi_th = jax.jacobian(pi, (0, 1))(s, theta, e)
+            lp_s, lp_th = jax.grad(logp, (0, 1))(s, theta, e)
+            f_s, f_a = jax.jacobian(model, (0, 1))(s, a)
+            r_s, r_a, r_s2 = jax.grad(reward, (0, 1, 2))(s, a, s2)
+            if not keep_ds_next:
+                r_s2 = jnp.zeros_like(r_s2)
+            m = f_s + f_a @ pi_s  # d s_{t+1} / d s_t
+            grad = grad + w * (r_a @ pi_th + r_s2 @ f_a @ pi_th - ALPHA * lp_th) + lam_next @ f_a @ pi_th
+            lam_next = w * (r_s + r_a @ pi_s + r_s2 @ m - ALPHA * lp_s) + lam_next @ m
+        total = total + grad
+    return total / N
+
+
+def test_scan_gradient_equals_explicit_recursion():
+    args = _setup()
+    scan = ravel_pytree(_scan_grad(*args))[0]
+    rec = _recursion_grad(*args)
+    np.testing.assert_allclose(scan, rec, rtol=2e-3, atol=2e-5)
+    assert float(jnp.linalg.norm(scan)) > 1e-3
+
+
+def test_dropping_the_next_state_reward_term_changes_the_gradient():
+    # The paper's written recursion omits dr/ds' (F_s + F_a pi_s); our scan keeps it, and it matters.
+    args = _setup()
+    scan = ravel_pytree(_scan_grad(*args))[0]
+    without = _recursion_grad(*args, keep_ds_next=False)
+    assert float(jnp.linalg.norm(scan - without)) > 0.05 * float(jnp.linalg.norm(scan))
+
+
+def test_model_mode_values_are_the_real_states():
+    # s_hat carries F's Jacobian but the real value: J must not depend on F's parameters' values.
+    policy, dyn, disc, pp, dp, cp, norm, rollout = _setup()
+    spec = PathwiseSpec(gamma=GAMMA, entropy_weight=ALPHA)
+    carry0 = dyn.initial_carry((N,))
+    j = lambda d: model_objective(network_fns(pp, d, cp, norm, policy, dyn, disc), rollout, norm, carry0, spec)[0]
+    other = dyn.init(jax.random.PRNGKey(42))
+    np.testing.assert_allclose(j(dp), j(other), rtol=1e-5)
