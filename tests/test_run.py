@@ -1,0 +1,101 @@
+"""End to end through the CLI on tiny GridWorld: learning, files, determinism, kill/resume, SIGTERM,
+config mismatch, non-finite halt."""
+import json
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import ROOT, cli_command, cli_env
+
+SHORT = ("--env", "gridworld", "--preset", "tiny", "--train.iterations", "40", "--train.iters-per-chunk", "10",
+         "--train.checkpoint-every", "1")
+
+
+def _summary(run_dir: Path) -> dict:
+    return json.loads((run_dir / "summary.json").read_text())
+
+
+def _kill_after_first_checkpoint(run_dir: Path, sig: int) -> int:
+    proc = subprocess.Popen(cli_command(*SHORT, "--seed", "0", "--run-dir", str(run_dir)), cwd=ROOT, env=cli_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        if list((run_dir / "checkpoints").glob("step_*")):
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, "run ended before it could be killed"
+    proc.send_signal(sig)
+    proc.wait(timeout=120)
+    return proc.returncode
+
+
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("straight")
+    res = subprocess.run(cli_command(*SHORT, "--seed", "0", "--run-dir", str(run_dir)), cwd=ROOT, env=cli_env(),
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    return run_dir
+
+
+def test_tiny_gridworld_learns_and_writes_run_files(run_cli, tmp_path):
+    res = run_cli("--env", "gridworld", "--preset", "tiny", "--seed", "0", "--run-dir", str(tmp_path))
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "it/s" in res.stdout and "ETA" in res.stdout
+    s = _summary(tmp_path)
+    # Random policy: 0 by definition; the tiny run reaches ~1.0 (measured 0.996, seed 0).
+    assert s["normalized_return"] >= 0.5, s
+    assert s["reward_pearson"] >= 0.7 and s["reward_epic"] <= 0.4, s
+    for name in ("config.json", "metrics.jsonl", "learning_curve.png", "reward_heatmaps.png", "demos.npz"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    for key in ("env", "algo", "seed", "iterations", "env_steps", "wall_s", "return_mean", "return_std",
+                "expert_return", "random_return", "normalized_return", "state_digest"):
+        assert key in s
+    assert s["iterations"] == 120 and s["env_steps"] == 120 * 16 * 20
+
+
+def test_same_seed_same_digest_other_seed_differs(run_cli, straight, tmp_path):
+    res = run_cli(*SHORT, "--seed", "1", "--run-dir", str(tmp_path / "s1"))
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert _summary(tmp_path / "s1")["state_digest"] != _summary(straight)["state_digest"]
+    res = run_cli(*SHORT, "--seed", "0", "--run-dir", str(tmp_path / "s0"))
+    assert _summary(tmp_path / "s0")["state_digest"] == _summary(straight)["state_digest"]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["sigkill", "sigterm"])
+def test_killed_run_resumes_to_the_same_state(run_cli, straight, tmp_path, sig):
+    code = _kill_after_first_checkpoint(tmp_path, sig)
+    if sig == signal.SIGTERM:
+        assert code == 130  # clean exit after writing a checkpoint
+    assert list((tmp_path / "checkpoints").glob("step_*"))
+    res = run_cli(*SHORT, "--seed", "0", "--run-dir", str(tmp_path))
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "resumed from iteration" in res.stdout
+    assert _summary(tmp_path)["state_digest"] == _summary(straight)["state_digest"]
+    iters = [json.loads(l)["iteration"] for l in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert iters == sorted(set(iters)) and iters[-1] == 40  # no duplicated rows after the resume
+
+
+def test_changed_config_is_refused_with_a_diff_unless_force_new(run_cli, straight, tmp_path):
+    import shutil
+    shutil.copy(straight / "config.json", tmp_path / "config.json")
+    res = run_cli(*SHORT, "--seed", "0", "--run-dir", str(tmp_path), "--disc.hidden", "64")
+    assert res.returncode == 2
+    assert "disc.hidden: 32 -> 64" in res.stderr and "Traceback" not in res.stderr
+    res = run_cli(*SHORT, "--seed", "0", "--run-dir", str(tmp_path), "--disc.hidden", "64", "--force-new",
+                  "--train.iterations", "10")
+    assert res.returncode == 0, res.stderr[-2000:]
+
+
+def test_nonfinite_updates_are_skipped_counted_and_halt(run_cli, tmp_path):
+    res = run_cli(*SHORT, "--seed", "0", "--run-dir", str(tmp_path), "--train.fault-nan-grad-from", "10",
+                  "--train.max-nonfinite", "5")
+    assert res.returncode == 3, res.stderr[-2000:]
+    assert "non-finite policy updates in a row" in res.stderr and "Traceback" not in res.stderr
+    rows = [json.loads(l) for l in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert rows[0]["nonfinite"] == 0 and rows[-1]["nonfinite"] == 10
+    steps = sorted(int(p.name.split("_")[1]) for p in (tmp_path / "checkpoints").glob("step_*"))
+    assert steps[-1] == 10  # the last good checkpoint, before the poisoned chunk
