@@ -232,6 +232,15 @@ def _default_sharding() -> jax.sharding.Sharding:
     return jax.sharding.SingleDeviceSharding(jax.devices()[0])
 
 
+def _pack(tree: Any) -> dict[str, Any]:
+    """Flat {leaf index: leaf} without zero-size leaves (Orbax refuses them; e.g. brax's empty `act`).
+
+    The tree structure itself is covered by the sidecar digest, and empty leaves are rebuilt from the target.
+    """
+    leaves = jax.tree_util.tree_leaves(tree)
+    return {str(i): leaf for i, leaf in enumerate(leaves) if np.size(leaf) > 0}
+
+
 def _abstract_leaf(leaf: Any) -> Any:
     """What orbax should restore one target leaf as.
 
@@ -392,7 +401,7 @@ class CheckpointStore:
         threads_before = set(threading.enumerate())
         try:
             ckptr = self._ckptr()
-            ckptr.save(staging / _STATE, args=ocp.args.StandardSave(state))
+            ckptr.save(staging / _STATE, args=ocp.args.StandardSave(_pack(state)))
             # No-op for the synchronous Checkpointer; kept so an async one
             # swapped in later still finishes before the sidecar is written.
             wait = getattr(ckptr, "wait_until_finished", None)
@@ -441,13 +450,13 @@ class CheckpointStore:
 
     def _restore_state(self, state_dir: Path, target: Any) -> Any:
         """Read one orbax checkpoint into the structure and dtypes of `target`."""
-        abstract = jax.tree_util.tree_map(_abstract_leaf, target)
-        restored = self._ckptr().restore(state_dir, args=ocp.args.StandardRestore(abstract))
         t_leaves, t_def = jax.tree_util.tree_flatten(target)
-        r_leaves, r_def = jax.tree_util.tree_flatten(restored)
-        if r_def != t_def:
+        abstract = {k: _abstract_leaf(t_leaves[int(k)]) for k in _pack(target)}
+        restored = self._ckptr().restore(state_dir, args=ocp.args.StandardRestore(abstract))
+        if set(restored) != set(abstract):
             raise ValueError("restored tree structure differs from the target's")
-        return jax.tree_util.tree_unflatten(t_def, [_match_leaf(r, t) for r, t in zip(r_leaves, t_leaves)])
+        leaves = [_match_leaf(restored[str(i)], t) if str(i) in restored else t for i, t in enumerate(t_leaves)]
+        return jax.tree_util.tree_unflatten(t_def, leaves)
 
     def restore(self, step: int, target: Any) -> Any:
         """Restore `step` into the structure, dtypes and shapes of `target`.

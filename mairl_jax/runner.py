@@ -131,7 +131,8 @@ def _train_loop(cfg, algo, state, expert, store, sink, key_eval, wall0) -> dict:
             it = int(state.iteration)
             returns = np.asarray(eval_fn(state, jax.random.fold_in(key_eval, it)))
             row = {"iteration": it, "env_steps": int(state.env_steps), "wall_s": wall0 + time.time() - start,
-                   "return_mean": float(returns.mean()), **{k: float(np.asarray(v)[-1]) for k, v in m.items()}}
+                   "return_mean": float(returns.mean()), **{k: float(np.asarray(v)[-1]) for k, v in m.items()},
+                   **gridworld_reward_metrics(cfg, algo, state)[0]}
             sink.write(row)
             progress.update(it, {k: row[k] for k in ("return_mean", "disc_loss", "dyn_loss", "model_err", "nonfinite")})
             if int(state.nonfinite_streak) >= t.max_nonfinite:
@@ -145,6 +146,15 @@ def _train_loop(cfg, algo, state, expert, store, sink, key_eval, wall0) -> dict:
         for s, h in old.items():
             signal.signal(s, h)
     return finalize(cfg, algo, state, sink, key_eval)
+
+
+def gridworld_reward_metrics(cfg: Config, algo: Mairl, state) -> tuple[dict, np.ndarray | None]:
+    """GridWorld: ({reward_pearson, reward_epic} of the EMA reward vs the true map, learned g [S, A]); else ({}, None)."""
+    if cfg.env != "gridworld":
+        return {}, None
+    spec = algo.env.spec
+    learned = evaluate.learned_state_reward(algo.disc, state.disc_ema, state.norm, spec.obs_dim, spec.act_dim)
+    return evaluate.reward_recovery(algo.env.reward_map.reshape(-1), learned, cfg.train.gamma), learned
 
 
 def finalize(cfg: Config, algo: Mairl, state, sink: JsonlSink, key_eval) -> dict:
@@ -169,11 +179,10 @@ def finalize(cfg: Config, algo: Mairl, state, sink: JsonlSink, key_eval) -> dict
         "nonfinite_updates": int(state.nonfinite), "state_digest": ckpt.state_digest(state),
     }
     plots.learning_curve(sink.rows, run_dir / "learning_curve.png",
-                         keys=("return_mean", "disc_loss", "dyn_loss", "model_err"))
-    if cfg.env == "gridworld":
-        learned = evaluate.learned_state_reward(algo.disc, state.disc_ema, state.norm, env.spec.obs_dim, env.spec.act_dim)
-        true_s = env.reward_map.reshape(-1)
-        summary.update(evaluate.reward_recovery(true_s, learned, t.gamma))
+                         keys=("return_mean", "reward_pearson", "disc_loss", "dyn_loss", "model_err"))
+    recovery, learned = gridworld_reward_metrics(cfg, algo, state)
+    summary.update(recovery)
+    if learned is not None:
         plots.reward_heatmaps(env.reward_map, learned.mean(1).reshape(env.reward_map.shape),
                               run_dir / "reward_heatmaps.png", title=f"MAIRL({cfg.reward_input}) seed {cfg.seed}")
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

@@ -413,3 +413,14 @@ def test_check_config_reports_every_changed_key(tmp_path):
         "  lr: 0.0003 -> missing",
         "  policy.hidden: 32 -> 64",
     ]
+
+
+def test_zero_size_leaves_round_trip(tmp_path):
+    # brax states hold empty arrays (e.g. pipeline_state.act [N, 0]); Orbax alone refuses to save them.
+    from mairl_jax.checkpoint import CheckpointStore, state_digest
+    state = {"empty": jnp.zeros((4, 0)), "x": jnp.arange(3.0)}
+    store = CheckpointStore(tmp_path / "c")
+    store.save(1, state)
+    step, restored = store.restore_latest({"empty": jnp.zeros((4, 0)), "x": jnp.zeros(3)})
+    assert step == 1 and restored["empty"].shape == (4, 0)
+    assert state_digest(restored) == state_digest(state)

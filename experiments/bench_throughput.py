@@ -1,0 +1,82 @@
+"""Training-loop env steps/s next to pure simulation steps/s, same env, batch and device, one process.
+
+    python -m experiments.bench_throughput --env halfcheetah [--preset paper] [--chunks 3] [--out FILE.json] [cli flags]
+
+Pure simulation: vmap(N) x lax.scan(T) of env.step with uniform random actions (jitted, timed after compile).
+Training: the MAIRL jitted chunk (collect + buffer + F + D + pathwise policy update), timed after compile.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax
+import numpy as np
+
+from mairl_jax import data, evaluate
+from mairl_jax.cli import parse
+from mairl_jax.runner import expert_demos, make_env
+from mairl_jax.trainer import Mairl
+
+
+def pure_sim_steps_per_s(env, num_envs: int, horizon: int, reps: int = 5) -> float:
+    """Env steps/s of random-action rollouts [horizon, num_envs], after compile."""
+    act_fn = evaluate.random_act_fn(env.spec)
+
+    @jax.jit
+    def roll(states, key):
+        def step(s, k):
+            s, out = jax.vmap(env.step)(s, act_fn(s.obs, k))
+            return s, out.reward
+        return jax.lax.scan(step, states, jax.random.split(key, horizon))
+
+    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), num_envs))
+    states, r = roll(states, jax.random.PRNGKey(1))
+    jax.block_until_ready(r)
+    t0 = time.time()
+    for i in range(reps):
+        states, r = roll(states, jax.random.PRNGKey(2 + i))
+    jax.block_until_ready(r)
+    return reps * num_envs * horizon / (time.time() - t0)
+
+
+def train_steps_per_s(cfg, env, chunks: int) -> tuple[float, float]:
+    """(env steps/s of the training chunk after compile, compile+first chunk seconds)."""
+    expert = data.to_transitions(expert_demos(cfg, env))
+    algo = Mairl(cfg, env)
+    state = algo.init(jax.random.PRNGKey(cfg.seed), expert)
+    chunk = algo.make_chunk()
+    t0 = time.time()
+    state, _ = chunk(state, expert)
+    jax.block_until_ready(state)
+    first = time.time() - t0
+    t0 = time.time()
+    for _ in range(chunks):
+        state, _ = chunk(state, expert)
+    jax.block_until_ready(state)
+    t = cfg.train
+    return chunks * t.iters_per_chunk * t.num_envs * t.horizon / (time.time() - t0), first
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--chunks", type=int, default=3)
+    ap.add_argument("--out", default=None)
+    args, rest = ap.parse_known_args()
+    cfg = parse(rest)
+    env = make_env(cfg)
+    t = cfg.train
+    sim = pure_sim_steps_per_s(env, t.num_envs, t.horizon)
+    train, first = train_steps_per_s(cfg, env, args.chunks)
+    rec = {"env": cfg.env, "gradient": t.gradient, "num_envs": t.num_envs, "horizon": t.horizon,
+           "device": str(jax.devices()[0].device_kind), "pure_sim_steps_per_s": sim, "train_steps_per_s": train,
+           "throughput_ratio": train / sim, "compile_and_first_chunk_s": first}
+    print(json.dumps(rec), flush=True)
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(rec, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
