@@ -15,7 +15,7 @@ from flax import struct
 
 from envs.base import Env
 from mairl_jax import evaluate, normalizer
-from mairl_jax.baselines.dispatch import Harness, run_loop, start
+from mairl_jax.baselines.dispatch import Harness, bind_data, run_loop, start
 from mairl_jax.config import Config
 from mairl_jax.data import sample as sample_expert
 from mairl_jax.normalizer import Normalizer
@@ -87,7 +87,7 @@ class Bc:
 def harness(cfg: Config, env: Env, expert: Transitions) -> Harness:
     algo = Bc(cfg, env)
     return Harness(
-        title="BC", init=lambda k: algo.init(k, expert), chunk=algo.make_chunk(),
+        title="BC", init=lambda k: algo.init(k, expert), chunk=bind_data(algo.make_chunk(), expert),
         act_fn=lambda s, det: evaluate.policy_act_fn(algo.policy, s.policy_params, s.norm, det),
         curve_keys=("return_mean", "bc_nll"))
 
@@ -95,4 +95,4 @@ def harness(cfg: Config, env: Env, expert: Transitions) -> Harness:
 def run(cfg: Config) -> dict:
     """Trains BC on the expert demonstrations of cfg and writes the run directory. Returns the summary."""
     cfg, env, demos, expert = start(cfg)
-    return run_loop(cfg, env, demos, expert, harness(cfg, env, expert))
+    return run_loop(cfg, env, demos, harness(cfg, env, expert))

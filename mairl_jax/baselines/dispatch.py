@@ -39,7 +39,7 @@ def runner_for(algo: str) -> Callable[[Config], dict]:
     if algo not in _MODULES:
         raise ValueError(f"unknown baseline algo {algo!r} (choose from {', '.join(ALGOS)})")
     module = importlib.import_module(f"mairl_jax.baselines.{_MODULES[algo]}")
-    return module.run
+    return lambda cfg: module.run(with_preset(cfg))
 
 
 def config_for(algo: str, env: str = "gridworld", preset: str = "paper", **top) -> Config:
@@ -72,8 +72,8 @@ class Harness:
     """Plot title, e.g. 'GAIL' or 'AIRL(s)'."""
     init: Callable[[jax.Array], Any]
     """key -> fresh state; the state has `iteration` and `env_steps` ([] int32)."""
-    chunk: Callable[[Any, Any], tuple[Any, dict]]
-    """Jitted (state, expert) -> (state, metrics {name: [K]}) over cfg.train.iters_per_chunk iterations."""
+    chunk: Callable[[Any], tuple[Any, dict]]
+    """state -> (state, metrics {name: [K]}) over cfg.train.iters_per_chunk iterations (jitted, data bound)."""
     act_fn: Callable[[Any, bool], Callable]
     """(state, deterministic) -> act_fn(obs [E, do], key) -> action [E, da] for evaluate.episode_returns."""
     learned_reward: Optional[Callable[[Any], np.ndarray]] = None
@@ -82,6 +82,11 @@ class Harness:
     """metrics.jsonl keys drawn in learning_curve.png."""
     extra_summary: Optional[Callable[[Any], dict]] = None
     """state -> additional summary.json entries."""
+
+
+def bind_data(chunk: Callable, data) -> Callable:
+    """state -> chunk(state, data): a jitted chunk with its (traced, not constant-folded) data bound."""
+    return lambda state: chunk(state, data)
 
 
 def load_expert(cfg: Config, run_dir: Path):
@@ -93,11 +98,12 @@ def load_expert(cfg: Config, run_dir: Path):
     return env, demos, data.to_transitions(demos)
 
 
-def run_loop(cfg: Config, env, demos, expert, harness: Harness) -> dict:
+def run_loop(cfg: Config, env, demos, harness: Harness) -> dict:
     """Trains (or resumes from run_dir/checkpoints) to cfg.train.iterations, evaluates and writes the files."""
     t = cfg.train
     if t.iterations % t.iters_per_chunk:
-        raise RunError(f"train.iterations ({t.iterations}) must be a multiple of train.iters_per_chunk ({t.iters_per_chunk})")
+        raise RunError(f"train.iterations ({t.iterations}) must be a multiple of train.iters_per_chunk "
+                       f"({t.iters_per_chunk})")
     run_dir = Path(cfg.run_dir)
     key_init, key_eval = jax.random.split(jax.random.PRNGKey(cfg.seed))
     state = harness.init(key_init)
@@ -112,12 +118,13 @@ def run_loop(cfg: Config, env, demos, expert, harness: Harness) -> dict:
     progress, start, n_chunks = Progress(t.iterations, int(state.iteration)), time.time(), 0
     try:
         while int(state.iteration) < t.iterations:
-            state, m = harness.chunk(state, expert)
+            state, m = harness.chunk(state)
             n_chunks += 1
             it = int(state.iteration)
             returns = np.asarray(eval_fn(state, jax.random.fold_in(key_eval, it)))
             row = {"iteration": it, "env_steps": int(state.env_steps), "wall_s": wall0 + time.time() - start,
-                   "return_mean": float(returns.mean()), **{k: float(np.asarray(v)[-1]) for k, v in m.items()}}
+                   "return_mean": float(returns.mean()), **{k: float(np.asarray(v)[-1]) for k, v in m.items()},
+                   **reward_metrics(cfg, env, harness, state)[0]}
             sink.write(row)
             progress.update(it, {k: row[k] for k in harness.curve_keys if k in row})
             if n_chunks % t.checkpoint_every == 0 or it >= t.iterations:
@@ -125,6 +132,14 @@ def run_loop(cfg: Config, env, demos, expert, harness: Harness) -> dict:
     finally:
         store.close()
     return finalize(cfg, env, demos, state, harness, sink.rows, key_eval)
+
+
+def reward_metrics(cfg: Config, env, harness: Harness, state) -> tuple[dict, Optional[np.ndarray]]:
+    """GridWorld with a learned reward: ({reward_pearson, reward_epic}, learned [S, A]); otherwise ({}, None)."""
+    if cfg.env != "gridworld" or harness.learned_reward is None:
+        return {}, None
+    learned = np.asarray(harness.learned_reward(state), np.float64)
+    return evaluate.reward_recovery(env.reward_map.reshape(-1), learned, cfg.train.gamma), learned
 
 
 def finalize(cfg: Config, env, demos, state, harness: Harness, rows: list, key_eval) -> dict:
@@ -147,10 +162,11 @@ def finalize(cfg: Config, env, demos, state, harness: Harness, rows: list, key_e
     }
     if harness.extra_summary is not None:
         summary.update(harness.extra_summary(state))
-    plots.learning_curve(rows, run_dir / "learning_curve.png", keys=harness.curve_keys)
-    if cfg.env == "gridworld" and harness.learned_reward is not None:
-        learned = np.asarray(harness.learned_reward(state), np.float64)
-        summary.update(evaluate.reward_recovery(env.reward_map.reshape(-1), learned, t.gamma))
+    keys = harness.curve_keys[:1] + (("reward_pearson",) if harness.learned_reward else ()) + harness.curve_keys[1:]
+    plots.learning_curve(rows, run_dir / "learning_curve.png", keys=keys)
+    recovery, learned = reward_metrics(cfg, env, harness, state)
+    summary.update(recovery)
+    if learned is not None:
         plots.reward_heatmaps(env.reward_map, learned.mean(1).reshape(env.reward_map.shape),
                               run_dir / "reward_heatmaps.png", title=f"{harness.title} seed {cfg.seed}")
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -158,8 +174,7 @@ def finalize(cfg: Config, env, demos, state, harness: Harness, rows: list, key_e
 
 
 def start(cfg: Config):
-    """Common set-up of a runner: (effective cfg, env, demos, expert transitions); writes config.json."""
-    cfg = with_preset(cfg)
+    """Common set-up of a runner (cfg taken as given): (cfg, env, demos, expert transitions); writes config.json."""
     if cfg.run_dir is None:
         cfg = dataclasses.replace(cfg, run_dir=f"runs/{cfg.env}-{cfg.algo}-s{cfg.seed}")
     run_dir = prepare_run_dir(cfg)

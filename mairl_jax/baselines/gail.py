@@ -4,7 +4,8 @@ One iteration: PPO collects T steps of N envs -> K_D discriminator minibatch upd
 (from this iteration's rollout) and B expert transitions -> PPO update on the reward of the updated, frozen
 discriminator. During the first train.warmup_iters iterations only D trains.
 
-- GAIL: D(s, a) = sigmoid(l(s, a)), an MLP on [s, a]; BCE with expert label 1; reward -log(1 - D) = softplus(l).
+- GAIL: D(s, a) = sigmoid(l(s, a)), an MLP on [s, a]; BCE with expert label 1; reward -log(1 - D) = softplus(l),
+  minus alpha log pi (GAIL's causal-entropy term, alpha = train.entropy_weight; 0 disables it).
   D's output is no reward estimate (at the optimum D = 1/2 everywhere): no reward recovery is reported.
 - AIRL: the core's AirlDiscriminator (g(s) or g(s, a) by --reward-input, shaping h) trained with the core's
   trainer.disc_loss; reward = discriminator.generator_reward(f, log pi, alpha = train.entropy_weight);
@@ -13,7 +14,6 @@ discriminator. During the first train.warmup_iters iterations only D trains.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import Any, Protocol
 
 import flax.linen as nn
@@ -24,7 +24,7 @@ from flax import struct
 
 from envs.base import Env
 from mairl_jax import evaluate, normalizer
-from mairl_jax.baselines.dispatch import Harness, run_loop, start
+from mairl_jax.baselines.dispatch import Harness, bind_data, run_loop, start
 from mairl_jax.baselines.ppo import Ppo, PpoState, ppo_config
 from mairl_jax.config import Config, DiscConfig
 from mairl_jax.data import sample as sample_expert
@@ -37,15 +37,25 @@ from mairl_jax.types import Rollout, Transitions
 
 sg = jax.lax.stop_gradient
 
-_GRID = {"train": {"iterations": 200, "iters_per_chunk": 20, "warmup_iters": 2},
-         "disc": {"updates_per_iter": 2, "batch": 256}}
-_GRID_TINY = {"train": {"num_envs": 32, "iterations": 60, "iters_per_chunk": 20, "warmup_iters": 2,
-                        "eval_episodes": 200},
-              "disc": {"updates_per_iter": 2, "batch": 256}}
+# GridWorld: 200 iterations of 64 envs x 20 steps (256k env steps), K_D = 2 minibatches of 256, PPO lr 3e-4.
+# The tiny preset only evaluates on fewer episodes: the cost of a run is compiling it, not its iterations.
+_GRID = {"train": {"iterations": 200, "iters_per_chunk": 10, "warmup_iters": 2},
+         "disc": {"updates_per_iter": 2, "batch": 256, "ema": 0.05}, "policy": {"lr": 3e-4}}
+_TINY = {"eval_episodes": 200}
+
+
+def _preset(base: dict, **train) -> dict:
+    return {**base, "train": {**base["train"], **train}}
+
+
 PRESETS = {
-    ("gail", "gridworld", "paper"): _GRID, ("gail", "gridworld", "tiny"): _GRID_TINY,
-    ("airl", "gridworld", "paper"): {**_GRID, "disc": {**_GRID["disc"], "ema": 0.05}},
-    ("airl", "gridworld", "tiny"): _GRID_TINY,
+    # GAIL: alpha = 0.2 (reward softplus(l) - alpha log pi); at 0.1 the policy oscillates more around the expert,
+    # at 1.0 it stays near uniform (normalized return ~0.7).
+    ("gail", "gridworld", "paper"): _preset(_GRID, entropy_weight=0.2),
+    ("gail", "gridworld", "tiny"): _preset(_GRID, entropy_weight=0.2, **_TINY),
+    # AIRL: alpha = train.entropy_weight = 1 (the GridWorld preset's AIRL optimum).
+    ("airl", "gridworld", "paper"): _GRID,
+    ("airl", "gridworld", "tiny"): _preset(_GRID, **_TINY),
 }
 # PPO settings that are not Config fields, per (algo, env); anything else takes PpoConfig's defaults.
 PPO_SETTINGS = {
@@ -137,6 +147,7 @@ class AdversarialCritic(Protocol):
 class GailCritic:
     disc: GailDiscriminator
     batch: int
+    entropy_weight: float = 0.0  # optional causal-entropy term: reward softplus(l) - alpha log pi
     recovers_reward = False
 
     def init(self, key, obs_dim, act_dim):
@@ -148,7 +159,7 @@ class GailCritic:
                          sample_expert(k_exp, expert, self.batch))
 
     def reward(self, params, norm, obs, act, next_obs, term, logp):
-        return self.disc.reward(params, norm.obs(obs), norm.act(act))
+        return self.disc.reward(params, norm.obs(obs), norm.act(act)) - self.entropy_weight * logp
 
     def learned_reward(self, params, norm, num_states, num_actions):
         return None
@@ -225,7 +236,8 @@ class AdversarialPpo:
             params, opt, _ = guarded_step(self.tx, params, opt, grads)
             return (params, opt), m
 
-        (params, opt), m = jax.lax.scan(one, (state.disc_params, state.disc_opt), jax.random.split(key, c.updates_per_iter))
+        keys = jax.random.split(key, c.updates_per_iter)
+        (params, opt), m = jax.lax.scan(one, (state.disc_params, state.disc_opt), keys)
         ema = optax.incremental_update(params, state.disc_ema, c.ema)
         return state.replace(disc_params=params, disc_opt=opt, disc_ema=ema), jax.tree.map(jnp.mean, m)
 
@@ -248,16 +260,21 @@ class AdversarialPpo:
         return jax.jit(chunk)
 
 
-def adversarial_harness(cfg: Config, env: Env, expert, critic, title: str, ppo_settings: dict) -> Harness:
-    """Harness of an adversarial-PPO method (GAIL, AIRL, GAN-GCL) for dispatch.run_loop."""
+def adversarial_harness(cfg: Config, env: Env, expert: Transitions, critic, title: str, ppo_settings: dict,
+                        disc_data=None) -> Harness:
+    """Harness of an adversarial-PPO method (GAIL, AIRL, GAN-GCL) for dispatch.run_loop.
+
+    expert: transitions [M] (the normaliser); disc_data: what critic.loss takes as expert data (default: expert).
+    """
     policy = Policy(cfg.policy, env.spec.act_dim, env.spec.discrete)
     algo = AdversarialPpo(cfg, Ppo(ppo_config(cfg, **ppo_settings), policy, env), critic)
     spec = env.spec
     learned = None
     if critic.recovers_reward:
         learned = lambda s: critic.learned_reward(s.disc_ema, s.ppo.norm, spec.obs_dim, spec.act_dim)
+    chunk = bind_data(algo.make_chunk(), expert if disc_data is None else disc_data)
     return Harness(
-        title=title, init=lambda k: algo.init(k, expert), chunk=algo.make_chunk(),
+        title=title, init=lambda k: algo.init(k, expert), chunk=chunk,
         act_fn=lambda s, det: evaluate.policy_act_fn(policy, s.ppo.policy_params, s.ppo.norm, det),
         learned_reward=learned, curve_keys=("return_mean", "disc_loss", "ppo_reward", "ppo_entropy"))
 
@@ -267,7 +284,7 @@ def harness(cfg: Config, env: Env, expert: Transitions) -> Harness:
     settings = PPO_SETTINGS.get((cfg.algo, cfg.env), {})
     policy = Policy(cfg.policy, env.spec.act_dim, env.spec.discrete)
     if cfg.algo == "gail":
-        critic = GailCritic(GailDiscriminator(cfg.disc), cfg.disc.batch)
+        critic = GailCritic(GailDiscriminator(cfg.disc), cfg.disc.batch, cfg.train.entropy_weight)
         return adversarial_harness(cfg, env, expert, critic, "GAIL", settings)
     disc = AirlDiscriminator(cfg.disc, cfg.reward_input == "s", cfg.train.gamma)
     critic = AirlCritic(disc, policy, cfg.disc.batch, cfg.train.entropy_weight)
@@ -277,4 +294,4 @@ def harness(cfg: Config, env: Env, expert: Transitions) -> Harness:
 def run(cfg: Config) -> dict:
     """Trains GAIL or AIRL (cfg.algo) with a PPO generator and writes the run directory. Returns the summary."""
     cfg, env, demos, expert = start(cfg)
-    return run_loop(cfg, env, demos, expert, harness(cfg, env, expert))
+    return run_loop(cfg, env, demos, harness(cfg, env, expert))
