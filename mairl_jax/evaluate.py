@@ -67,3 +67,16 @@ def reward_recovery(true_s: np.ndarray, learned_sa: np.ndarray, gamma: float) ->
         "reward_pearson": M.pearson(learned_sa.mean(1), true_s),
         "reward_epic": M.epic_distance(true_sas, learned_sas, gamma),
     }
+
+
+def record_episode(env: Env, act_fn: Callable, key: jax.Array):
+    """States of one episode of one env, stacked on a leading time axis [episode_length, ...] (for viewers)."""
+    key_reset, key_act = jax.random.split(key)
+    state = jax.tree.map(lambda x: x[None], env.reset(key_reset))
+
+    def step(s, k):
+        s, _ = jax.vmap(env.step)(s, act_fn(s.obs, k))
+        return s, jax.tree.map(lambda x: x[0], s)
+
+    _, states = jax.lax.scan(step, state, jax.random.split(key_act, env.spec.episode_length))
+    return states

@@ -185,5 +185,10 @@ def finalize(cfg: Config, algo: Mairl, state, sink: JsonlSink, key_eval) -> dict
     if learned is not None:
         plots.reward_heatmaps(env.reward_map, learned.mean(1).reshape(env.reward_map.shape),
                               run_dir / "reward_heatmaps.png", title=f"MAIRL({cfg.reward_input}) seed {cfg.seed}")
+    if hasattr(env, "sys"):  # brax envs: one mean-action episode for brax's html viewer
+        from envs.brax_envs import save_html
+        act = evaluate.policy_act_fn(algo.policy, state.policy_params, state.norm, True)
+        states = jax.jit(lambda k: evaluate.record_episode(env, act, k))(k_det)
+        summary["rollout_html"] = save_html(str(run_dir / "rollout.html"), env, states)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
