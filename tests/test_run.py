@@ -99,3 +99,13 @@ def test_nonfinite_updates_are_skipped_counted_and_halt(run_cli, tmp_path):
     assert rows[0]["nonfinite"] == 0 and rows[-1]["nonfinite"] == 10
     steps = sorted(int(p.name.split("_")[1]) for p in (tmp_path / "checkpoints").glob("step_*"))
     assert steps[-1] == 10  # the last good checkpoint, before the poisoned chunk
+
+
+def test_bad_demonstration_file_is_one_line_exit_2(run_cli, tmp_path):
+    import numpy as np
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, obs=np.zeros((3, 25), np.float32))  # keys missing
+    res = run_cli("--env", "gridworld", "--preset", "tiny", "--demos", str(bad), "--run-dir", str(tmp_path / "r"))
+    assert res.returncode == 2
+    lines = [l for l in res.stderr.splitlines() if l.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:") and str(bad) in lines[0], res.stderr
