@@ -14,8 +14,8 @@ backend `inner.pipeline_state` is a `brax.mjx.base.State` (an `mjx.Data` plus q,
 
 Auto-reset cost. Under jax.vmap a `lax.cond` on a per-env predicate becomes a select that computes both
 branches, so whatever the reset computes is paid on EVERY step by every env. A full brax reset runs
-`mjx.forward` (collision + constraint solve), about a fifth of a 5-substep env step. The `cheap` reset
-(default for mjx, `reset_mode='auto'`) runs the env's own `reset` (same RNG use, same noise, same obs and
+`mjx.forward` (collision + constraint solve) plus a select over the whole mjx.Data: +48% (halfcheetah) and
++62% (ant) per step, measured below. The `cheap` reset (default for mjx, `reset_mode='auto'`) runs the env's own `reset` (same RNG use, same noise, same obs and
 metrics) with `pipeline_init` swapped for: take the stepped pipeline state, set qpos/qvel to the sampled ones,
 zero time/act/ctrl/qacc_warmstart (as mjx.make_data does), and recompute only kinematics + com_pos + com_vel, so
 `x`, `xd`, `q`, `qd` (all that the rewards, observations and the html viewer read) are exact. The remaining
@@ -24,14 +24,19 @@ recomputes all of them from qpos/qvel before using them; tests check that a step
 step from a full reset. Non-mjx backends use the full reset. Outside vmap the lax.cond really branches and the
 reset is only computed on done steps.
 
-Measured on the 2-core CPU dev machine (jax 0.10.2, brax 0.14.2, mujoco-mjx 3.17), 8 envs, jit(vmap(step)),
-lax.scan of 200 steps, steady state after compile (`python -m envs.brax_envs` reproduces this):
+Measured on the 2-core CPU dev machine (jax 0.10.2, brax 0.14.2, mujoco-mjx 3.17), 8 envs, jit(vmap(step))
+in a lax.scan of 200 steps (ms per vmapped step of all 8 envs), best of 10 interleaved rounds after compile
+(`python -m envs.brax_envs` reproduces it). Other jobs shared the two cores (load 6-9), so the process CPU time per step is the reliable
+column; wall clock was up to 2x that:
 
-                      halfcheetah                      ant
-  no reset            1.05 ms/step  7600 env-steps/s   2.55 ms/step  3140 env-steps/s
-  full reset (where)  1.26 ms/step  6350 env-steps/s   2.95 ms/step  2710 env-steps/s
-  cheap reset (used)  1.10 ms/step  7270 env-steps/s   2.60 ms/step  3080 env-steps/s
-  compile of the 200-step scan: ~15-20 s (halfcheetah), ~9-12 s (ant); reset jit: ~4 s.
+                        halfcheetah                     ant
+  CPU ms per step       none 2.36  full 3.48  cheap 2.47   none 0.86  full 1.40  cheap 1.05
+  overhead vs none           -     +48%       +5%              -      +62%       +21%
+  env steps/s (8 envs)  ~3400 / ~2300 / ~3200             ~9300 / ~5700 / ~7700  (CPU-time based)
+  compile of the scan   33 s / 55 s / 59 s (load ~9)      26 s / 56 s / 42 s
+  jit of vmapped reset  20-35 s under the same load
+
+('none' is the raw brax step with no auto-reset logic at all; 'full' auto-resets with brax's reset.)
 
 `differentiable=True` sets the MJX constraint solver to one iteration (`opt.iterations = 1`): reverse-mode
 AD through MJX's solver while_loop fails otherwise (brax's ant already uses 1 iteration on mjx).
@@ -43,6 +48,7 @@ from __future__ import annotations
 import copy
 import time
 import warnings
+from types import SimpleNamespace
 from typing import Any, Sequence
 
 import jax
@@ -82,8 +88,10 @@ class BraxEnv:
             raise ValueError(f"episode_length must be >= 1, got {episode_length}")
         if reset_mode == "auto":
             reset_mode = "cheap" if backend == "mjx" else "full"
-        if reset_mode not in ("cheap", "full") or (reset_mode == "cheap" and backend != "mjx"):
-            raise ValueError(f"reset_mode 'cheap' needs backend 'mjx'; got reset_mode={reset_mode!r}, {backend=}")
+        if reset_mode not in ("cheap", "full"):
+            raise ValueError(f"reset_mode must be 'auto', 'cheap' or 'full', got {reset_mode!r}")
+        if reset_mode == "cheap" and backend != "mjx":
+            raise ValueError(f"reset_mode 'cheap' needs backend 'mjx', got backend '{backend}'")
 
         env = brax_envs.get_environment(name, backend=backend, **env_kwargs)
         if differentiable and backend == "mjx":
@@ -91,9 +99,11 @@ class BraxEnv:
         self._env = env
         self.backend = backend
         self.reset_mode = reset_mode
-        obs_dim = env.observation_size
-        if not isinstance(obs_dim, int):
-            raise ValueError(f"expected a flat observation, got {obs_dim}")
+        # brax's env.observation_size runs reset op by op (over a minute for MJX on CPU); trace it instead.
+        obs_shape = jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape
+        if len(obs_shape) != 1:
+            raise ValueError(f"expected a flat observation, got shape {obs_shape}")
+        obs_dim = obs_shape[0]
         self.spec = EnvSpec(
             name=name,
             obs_dim=int(obs_dim),
@@ -102,12 +112,6 @@ class BraxEnv:
             episode_length=int(episode_length),
             differentiable=bool(differentiable),
         )
-        if reset_mode == "cheap":
-            # A shallow copy of the env whose pipeline_init is the kinematics-only init below; its reset()
-            # is the env's own (same RNG splits, noise, obs, metrics). It needs a template pipeline state.
-            self._cheap_env = copy.copy(env)
-        else:
-            self._cheap_env = None
 
     # ----------------------------------------------------------------------------------------------
     @property
@@ -134,17 +138,15 @@ class BraxEnv:
 
     def _reset_like(self, key: jax.Array, template) -> EnvState:
         """Same distribution (and bit-identical obs) as reset(key), using the cheap init when enabled."""
-        if self._cheap_env is None:
+        if self.reset_mode != "cheap":
             return self.reset(key)
         key, key_init = jax.random.split(key)
-        cheap = self._cheap_env
-        sys = self._env.sys
+        # A shallow copy of the env (made at trace time, so it sees the current sys) whose pipeline_init is
+        # the kinematics-only init: its reset() is the env's own (same RNG splits, noise, obs, metrics).
+        cheap = copy.copy(self._env)
+        sys = cheap.sys
         cheap.pipeline_init = lambda q, qd, act=None, ctrl=None: _cheap_mjx_init(sys, template, q, qd)
-        try:
-            bstate = cheap.reset(key_init)
-        finally:
-            del cheap.pipeline_init
-        return self._wrap(key, bstate)
+        return self._wrap(key, cheap.reset(key_init))
 
     def step(self, state: EnvState, action: jax.Array) -> tuple[EnvState, StepOut]:
         """Advance one step with action [act_dim]; auto-resets on term or trunc (see module docstring)."""
@@ -207,27 +209,29 @@ def _cheap_mjx_init(sys, template, q: jax.Array, qd: jax.Array):
 
 
 # --------------------------------------------------------------------------------------------------
+def _unwrap_x(s):
+    """EnvState | brax State | pipeline state | anything with .x -> its x (the body transforms)."""
+    if isinstance(s, EnvState):
+        s = s.inner
+    return getattr(s, "pipeline_state", s).x
+
+
 def _pipeline_states(states) -> list:
     """list of EnvState | brax State | pipeline state, or one such pytree stacked on a leading time axis ->
-    list of unbatched pipeline states (numpy leaves)."""
-    if not isinstance(states, (list, tuple)):
-        stacked = jax.device_get(states)
-        length = jax.tree_util.tree_leaves(stacked)[0].shape[0]
-        states = [jax.tree_util.tree_map(lambda x, i=i: x[i], stacked) for i in range(length)]
-    out = []
-    for s in states:
-        if isinstance(s, EnvState):
-            s = s.inner
-        s = getattr(s, "pipeline_state", s)
-        out.append(jax.device_get(s))
-    return out
+    list of objects with an unbatched numpy `x` (all that brax's viewer reads)."""
+    if isinstance(states, (list, tuple)):
+        return [SimpleNamespace(x=jax.device_get(_unwrap_x(s))) for s in states]
+    x = jax.device_get(_unwrap_x(states))  # only the transforms leave the device
+    length = x.pos.shape[0]
+    return [SimpleNamespace(x=jax.tree_util.tree_map(lambda a, i=i: a[i], x)) for i in range(length)]
 
 
 def to_html(env: BraxEnv, states: Sequence[Any] | Any, height: int = 480) -> str | None:
     """HTML of a rollout for brax's web viewer, or None (with a warning) if rendering fails.
 
-    states: a list of unbatched EnvState (or brax State / pipeline state), or one EnvState stacked along a
-    leading time axis [T, ...] (pick one env of a batch first). The viewer loads its JS from a CDN."""
+    states: a list of unbatched EnvState (or brax State / pipeline state / anything with a brax Transform `x`),
+    or one such pytree stacked along a leading time axis [T, ...] (pick one env of a batch first). The viewer
+    loads its JS from a CDN."""
     try:
         from brax.io import html
 
@@ -256,11 +260,12 @@ register("ant", lambda **kw: BraxEnv("ant", **kw))
 
 
 # --------------------------------------------------------------------------------------------------
-def benchmark(name: str, n_envs: int = 8, steps: int = 200, rounds: int = 5) -> list[dict]:
+def benchmark(name: str, n_envs: int = 8, steps: int = 200, rounds: int = 10) -> list[dict]:
     """Steady-state ms per vmapped env step of a jitted lax.scan rollout, for three step variants:
     'none' (the raw brax step, no auto-reset logic), 'full' (auto-reset with brax's reset) and 'cheap' (the
     default for mjx). episode_length = steps + 1, so no reset happens but the vmapped select is paid, as it
-    is on every step. Variants are timed interleaved (best of `rounds`) so that a busy machine biases none."""
+    is on every step. Variants are timed interleaved (best of `rounds`) so that a busy machine biases none;
+    cpu_ms_per_step (process CPU time, all threads) is the robust number when other jobs share the cores."""
     variants = {}
     for mode in ("none", "full", "cheap"):
         env = BraxEnv(name, episode_length=steps + 1, reset_mode="full" if mode == "none" else mode)
@@ -284,16 +289,19 @@ def benchmark(name: str, n_envs: int = 8, steps: int = 200, rounds: int = 5) -> 
         compiled = run.lower(state).compile()
         t_compile = time.perf_counter() - t0
         jax.block_until_ready(compiled(state))
-        variants[mode] = dict(fn=compiled, state=state, compile_s=t_compile, reset_jit_s=t_reset, best=float("inf"))
+        variants[mode] = dict(fn=compiled, state=state, compile_s=t_compile, reset_jit_s=t_reset,
+                              wall=float("inf"), cpu=float("inf"))
     for _ in range(rounds):
         for v in variants.values():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             jax.block_until_ready(v["fn"](v["state"]))
-            v["best"] = min(v["best"], time.perf_counter() - t0)
+            v["wall"] = min(v["wall"], time.perf_counter() - t0)
+            v["cpu"] = min(v["cpu"], time.process_time() - c0)
     rows = []
     for mode, v in variants.items():
-        ms = 1e3 * v["best"] / steps
+        ms = 1e3 * v["wall"] / steps
         rows.append(dict(env=name, mode=mode, ms_per_step=round(ms, 3), env_steps_per_s=round(n_envs * 1e3 / ms),
+                         cpu_ms_per_step=round(1e3 * v["cpu"] / steps, 3),
                          compile_s=round(v["compile_s"], 1), reset_jit_s=round(v["reset_jit_s"], 1)))
     return rows
 
