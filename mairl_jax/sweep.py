@@ -4,15 +4,21 @@ Every other flag is a flag of `python -m mairl_jax.cli` (`--preset tiny`, `--tra
 
 Seeds are one vmapped axis of ONE jitted training program per grid point:
 
-* seed k uses exactly the keys of a single run: `key_init, key_eval = split(PRNGKey(k))` (runner.run), so
-  `DIR/<point>/seed_k/summary.json` reports the same state_digest as `python -m mairl_jax.cli --seed k`
-  (bitwise on CPU; tests/test_sweep.py checks it, sharded and unsharded);
+* seed k uses exactly the keys of a single run: `key_init, key_eval = split(PRNGKey(k))` (runner.run). The
+  initial state is bitwise that of `python -m mairl_jax.cli --seed k`; after training it is NOT bitwise equal
+  (so neither is summary.json's state_digest): XLA compiles the batched program differently (measured on CPU:
+  optax Adam's update is 1 ulp off under vmap, sharded or not), and Adam amplifies such noise in parameters
+  whose true gradient is zero (softmax-invariant biases). What tests/test_sweep.py checks instead: the
+  collected data (replay buffer, env states, PRNG keys, counters) stays bitwise equal, and the learned policy,
+  reward and model agree within float tolerance. Two sweeps on the same devices are bitwise equal, padded or not.
 * the state is `vmap(algo.init)` and the chunk `jit(vmap(algo.make_chunk()))`, with the seed axis (the
   leading axis of every state leaf) sharded over the devices of a 1-D Mesh named 'seed'
   (`NamedSharding(mesh, P('seed'))`); the expert data is replicated. No pmap.
 * a seed count that is not a multiple of the device count is PADDED: seeds S..S_pad-1 are computed with the
   others (they are ordinary seeds, so the real seeds are unaffected) and dropped; the log says which.
 * `--devices N` uses only the first N devices (single process); default all of them.
+* `--compile-cache DIR|off`: the persistent compilation cache (default DIR/.jax_cache, unless
+  JAX_COMPILATION_CACHE_DIR is set): finalize's per-seed evaluation programs and reruns load from it.
 
 Grid: `--grid key=v1,v2` (repeatable; the grid is the Cartesian product) takes dotted Config keys
 (`train.entropy_weight=0.1,1.0`, `disc.lr=1e-3,3e-4`); values are parsed by the CLI exactly like
@@ -56,7 +62,7 @@ import sys
 import time
 import warnings
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 import numpy as np
 
@@ -110,6 +116,7 @@ class SweepArgs:
     grid: tuple[str, ...]
     run_dir: str | None
     devices: int | None
+    compile_cache: str | None  # None: <run dir>/.jax_cache unless JAX already has one; "off": none
     cli_argv: tuple[str, ...]  # everything else, for cli.parse
 
 
@@ -134,10 +141,11 @@ def parse_args(argv: Sequence[str]) -> SweepArgs:
     p.add_argument("--grid", action="append", default=[])
     p.add_argument("--run-dir", "--run_dir", dest="run_dir", default=None)
     p.add_argument("--devices", type=int, default=None)
+    p.add_argument("--compile-cache", "--compile_cache", dest="compile_cache", default=None)
     p.add_argument("--seed", dest="single_seed", default=None)
     known, rest = p.parse_known_args(list(argv))
     if "-h" in rest or "--help" in rest:
-        print(__doc__)
+        print(__doc__ + "\nConfig flags: python -m mairl_jax.cli --help")
         raise SystemExit(0)
     if known.single_seed is not None:
         raise SweepError("--seed is a single-run flag; a sweep takes --seeds N (seeds 0..N-1)")
@@ -145,7 +153,7 @@ def parse_args(argv: Sequence[str]) -> SweepArgs:
         raise SweepError("--seeds N (N >= 1) is required")
     if known.devices is not None and known.devices < 1:
         raise SweepError(f"--devices must be >= 1, got {known.devices}")
-    return SweepArgs(known.seeds, tuple(known.grid), known.run_dir, known.devices, tuple(rest))
+    return SweepArgs(known.seeds, tuple(known.grid), known.run_dir, known.devices, known.compile_cache, tuple(rest))
 
 
 def _check_key(key: str) -> None:
@@ -265,14 +273,29 @@ class SeedSweep:
         """[S_pad, eval_episodes] episode returns of every seed (runner's key: fold_in(key_eval, iteration))."""
         return self.evaluate(state, self.key_eval, iteration)
 
-    def seed_states(self, state) -> dict[int, Any]:
-        """{seed: that seed's state on this process's default device} for this process's real seeds."""
+    def local_seeds(self) -> list[int]:
+        """The real seeds whose rows this process holds, ascending."""
+        return sorted(k for k in local_rows(self.key_init) if k < self.num_seeds)
+
+    def seed_state(self, state, seed: int):
+        """Seed `seed`'s slice of the state, copied onto this process's first device (it must hold that row)."""
         import jax
 
-        leaves, treedef = jax.tree_util.tree_flatten(state)
-        rows = [local_rows(leaf) for leaf in leaves]
-        seeds = sorted(k for k in rows[0] if k < self.num_seeds) if rows else []
-        return {k: jax.tree_util.tree_unflatten(treedef, [jax.device_put(r[k]) for r in rows]) for k in seeds}
+        device = jax.local_devices()[0]
+
+        def row(x):
+            for shard in x.addressable_shards:
+                start = (shard.index[0].start or 0) if shard.index else 0
+                if start <= seed < start + shard.data.shape[0]:
+                    return jax.device_put(shard.data[seed - start], device)
+            raise KeyError(f"seed {seed} is not held by process {jax.process_index()}")
+
+        return jax.tree.map(row, state)
+
+    def seed_states(self, state) -> Iterator[tuple[int, Any]]:
+        """(seed, that seed's state) for this process's real seeds, one at a time (one seed on the host at once)."""
+        for k in self.local_seeds():
+            yield k, self.seed_state(state, k)
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -325,13 +348,41 @@ def _log(msg: str) -> None:
         print(msg, flush=True)
 
 
+def sweep_root(args: SweepArgs) -> Path:
+    """DIR: --run-dir, default runs/sweep-<env>-<algo>."""
+    if args.run_dir:
+        return Path(args.run_dir)
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--env", default="gridworld")
+    pre.add_argument("--algo", default="mairl")
+    known, _ = pre.parse_known_args(list(args.cli_argv))
+    return Path(f"runs/sweep-{known.env}-{known.algo}")
+
+
 def point_config(args: SweepArgs, point: GridPoint):
     """The Config of a grid point (seed 0, run_dir = the grid point's directory)."""
     from mairl_jax.cli import parse
 
     cfg = parse(list(args.cli_argv) + point.argv())
-    root = args.run_dir or f"runs/sweep-{cfg.env}-{cfg.algo}"
-    return dataclasses.replace(cfg, seed=0, run_dir=str(Path(root) / point.name))
+    return dataclasses.replace(cfg, seed=0, run_dir=str(sweep_root(args) / point.name))
+
+
+def enable_compile_cache(args: SweepArgs) -> str | None:
+    """The persistent compilation cache (process-wide; called by main only). Returns its directory.
+
+    runner.finalize compiles its evaluation programs once per seed; with the cache every seed after the first
+    loads them (measured on GridWorld tiny, CPU: ~12 s -> ~1.5 s per seed), and a rerun or resume skips the
+    training program's compile too. An existing JAX setting (JAX_COMPILATION_CACHE_DIR) is left as it is.
+    """
+    import jax
+
+    if args.compile_cache == "off":
+        return None
+    if args.compile_cache is None and jax.config.jax_compilation_cache_dir:
+        return jax.config.jax_compilation_cache_dir
+    path = args.compile_cache or str(sweep_root(args) / ".jax_cache")
+    jax.config.update("jax_compilation_cache_dir", path)
+    return path
 
 
 def _prepare_point_dir(cfg, args: SweepArgs, point: GridPoint, num_computed: int, multi: bool) -> Path:
@@ -363,6 +414,7 @@ def run_point(args: SweepArgs, point: GridPoint) -> dict | None:
     from mairl_jax import checkpoint as ckpt
     from mairl_jax import data, plots
     from mairl_jax.logging import JsonlSink, Progress, read_jsonl
+    from mairl_jax import runner
     from mairl_jax.runner import expert_demos, finalize, make_env, prepare_run_dir
     from mairl_jax.trainer import Mairl
 
@@ -395,11 +447,13 @@ def run_point(args: SweepArgs, point: GridPoint) -> dict | None:
         data.save(point_dir / "demos.npz", demos)
     algo = Mairl(cfg, env)
     program = SeedSweep(algo, data.to_transitions(demos), args.seeds, devices)
-    local = sorted(k for k in local_rows(program.key_init) if k < args.seeds)
+    local = program.local_seeds()
     seed_cfgs = {k: dataclasses.replace(cfg, seed=k, run_dir=str(point_dir / f"seed_{k}")) for k in local}
     for c in seed_cfgs.values():
         prepare_run_dir(c)
 
+    # The per-chunk GridWorld reward recovery of runner's rows (absent in older runners).
+    reward_metrics = getattr(runner, "gridworld_reward_metrics", None) if cfg.env == "gridworld" else None
     state = program.init_state()
     store, restored = None, None
     if multi:
@@ -425,18 +479,20 @@ def run_point(args: SweepArgs, point: GridPoint) -> dict | None:
             it = _iteration(state)
             returns = local_rows(program.eval_returns(state, it))
             m_rows = {name: local_rows(v) for name, v in m.items()}
+            views = _reward_views(state, local) if reward_metrics is not None else {}
             steps, streak = local_rows(state.env_steps), local_rows(state.nonfinite_streak)
             now = time.time() - start
             for k in local:
                 row = {"iteration": it, "env_steps": int(steps[k]), "wall_s": wall0[k] + now,
                        "return_mean": float(returns[k].mean()),
-                       **{name: float(v[k][-1]) for name, v in m_rows.items()}}
+                       **{name: float(v[k][-1]) for name, v in m_rows.items()},
+                       **(reward_metrics(seed_cfgs[k], algo, views[k])[0] if views else {})}
                 sinks[k].write(row)
                 if int(streak[k]) >= t.max_nonfinite and k not in halted:
                     halted[k] = it
                     print(f"warning: seed {k}: {int(streak[k])} non-finite policy updates in a row at iteration "
                           f"{it}; it keeps training with the others and is listed under 'halted'", flush=True)
-            means = _global_mean({k: float(returns[k].mean()) for k in local}, multi)
+            means = _seed_stats({k: float(r.mean()) for k, r in returns.items()}, args.seeds, multi)
             progress_metrics = {"return_mean": means[0], "return_min": means[1], "return_max": means[2]}
             for name in ("disc_loss", "dyn_loss", "model_err"):
                 if name in m_rows:
@@ -455,7 +511,7 @@ def run_point(args: SweepArgs, point: GridPoint) -> dict | None:
     train_wall = time.time() - start
 
     key_eval = dict(zip(range(program.num_computed), seed_keys(range(program.num_computed))[1]))
-    for k, seed_state in program.seed_states(state).items():
+    for k, seed_state in program.seed_states(state):
         finalize(seed_cfgs[k], Mairl(seed_cfgs[k], env), seed_state, sinks[k], jax.numpy.asarray(key_eval[k]))
     if multi:
         from jax.experimental import multihost_utils
@@ -488,19 +544,31 @@ def run_point(args: SweepArgs, point: GridPoint) -> dict | None:
     return result
 
 
+def _reward_views(state, seeds) -> dict[int, Any]:
+    """{seed: an object with that seed's disc_ema and norm} (all runner.gridworld_reward_metrics reads)."""
+    import types
+
+    import jax
+
+    leaves, treedef = jax.tree_util.tree_flatten({"disc_ema": state.disc_ema, "norm": state.norm})
+    rows = [local_rows(leaf) for leaf in leaves]
+    return {k: types.SimpleNamespace(**jax.tree_util.tree_unflatten(treedef, [r[k] for r in rows])) for k in seeds}
+
+
 def _iteration(state) -> int:
     """The iteration count of the seeds (the same for every seed) held by this process."""
     return int(min(local_rows(state.iteration).values()))
 
 
-def _global_mean(values: dict[int, float], multi: bool) -> tuple[float, float, float]:
-    """(mean, min, max) over the real seeds of all processes."""
-    arr = np.asarray(list(values.values()), np.float64)
+def _seed_stats(values: dict[int, float], num_seeds: int, multi: bool) -> tuple[float, float, float]:
+    """(mean, min, max) over the real seeds of all processes; `values` holds every row this process computes."""
+    arr = np.asarray(sorted(values.items()), np.float64).reshape(-1, 2)  # (seed, value); same length on every process
     if multi:
         from jax.experimental import multihost_utils
 
-        arr = np.asarray(multihost_utils.process_allgather(arr)).ravel()
-    return float(arr.mean()), float(arr.min()), float(arr.max())
+        arr = np.asarray(multihost_utils.process_allgather(arr)).reshape(-1, 2)
+    vals = arr[arr[:, 0] < num_seeds, 1]
+    return float(vals.mean()), float(vals.min()), float(vals.max())
 
 
 def sweep(args: SweepArgs) -> list[dict]:
@@ -516,7 +584,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         args = parse_args(argv)
+        grid_points(args.grid)  # bad --grid specs fail before anything starts
         maybe_initialize_distributed()
+        enable_compile_cache(args)
     except SweepError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
