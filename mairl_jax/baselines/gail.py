@@ -41,7 +41,7 @@ sg = jax.lax.stop_gradient
 # The tiny preset only evaluates on fewer episodes: the cost of a run is compiling it, not its iterations.
 _GRID = {"train": {"iterations": 200, "iters_per_chunk": 10, "warmup_iters": 2},
          "disc": {"updates_per_iter": 2, "batch": 256, "ema": 0.05}, "policy": {"lr": 3e-4}}
-_TINY = {"eval_episodes": 200}
+_TINY = {"eval_episodes": 200, "num_envs": 64}  # MAIRL's tiny preset has 16 envs
 
 
 def _preset(base: dict, **train) -> dict:

@@ -1,0 +1,136 @@
+"""Table 1 (GridWorld): every method over several seeds, through the CLI.
+
+    python -m experiments.table1_gridworld [--seeds 5] [--quick] [--only airl,gail] [--runs-dir runs/table1]
+
+Each (method, seed) is one `python -m mairl_jax.cli --env gridworld --algo A --reward-input R --seed S
+--run-dir DIR --force-new` process (`--quick` adds `--preset tiny`); its summary.json is read back. Writes
+docs/results/table1.json (one record per method: mean and std over seeds of normalized_return, return_mean,
+reward_pearson, reward_epic, wall_s, env_steps; per-seed values; the command; the commit; the device) and
+docs/results/table1.md (the markdown table, also printed).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "docs" / "results"
+# (algo as used by --algo, reward_input)
+METHODS = (
+    ("mairl", "s"), ("mairl", "s,a"), ("airl", "s"), ("airl", "s,a"), ("gail", "s"), ("gan_gcl", "s"),
+    ("mgail", "s"), ("bc", "s"), ("maxent_irl", "s"), ("lp_irl", "s"),
+)
+# Methods whose reward_input does not change anything: the label omits it.
+_NO_REWARD_INPUT = {"gail", "mgail", "bc", "gan_gcl", "maxent_irl", "lp_irl"}
+STATS = ("normalized_return", "normalized_return_mean_action", "return_mean", "reward_pearson", "reward_epic",
+         "wall_s", "env_steps")
+
+
+def label(algo: str, reward_input: str) -> str:
+    return algo if algo in _NO_REWARD_INPUT else f"{algo}({reward_input})"
+
+
+def command(algo: str, reward_input: str, seed, run_dir, quick: bool) -> list[str]:
+    cmd = [sys.executable, "-m", "mairl_jax.cli", "--env", "gridworld", "--algo", algo, "--reward-input",
+           reward_input, "--seed", str(seed), "--run-dir", str(run_dir), "--force-new"]
+    return cmd + (["--preset", "tiny"] if quick else [])
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def device() -> str:
+    import jax
+
+    d = jax.devices()[0]
+    return f"{d.platform}: {d.device_kind} ({platform.processor() or platform.machine()}, {os.cpu_count()} cores)"
+
+
+def aggregate(algo: str, reward_input: str, summaries: list[dict], seeds: list[int], cmd_template: str) -> dict:
+    """One table record from the per-seed summaries (keys a method lacks are None)."""
+    rec = {"method": label(algo, reward_input), "algo": algo, "reward_input": reward_input, "seeds": seeds}
+    for key in STATS:
+        vals = [s[key] for s in summaries if s.get(key) is not None]
+        ok = len(vals) == len(summaries) and vals
+        rec[key] = {"mean": float(np.mean(vals)), "std": float(np.std(vals))} if ok else None
+    rec["per_seed"] = {key: [s.get(key) for s in summaries] for key in ("normalized_return", "reward_pearson",
+                                                                          "reward_epic", "state_digest")}
+    rec["command"] = cmd_template
+    return rec
+
+
+def _fmt(stat, digits=2) -> str:
+    return "n/a" if stat is None else f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
+
+
+def markdown(records: list[dict], meta: dict) -> str:
+    lines = [f"GridWorld (5x5, default map), seeds {meta['seeds']}, commit {meta['commit'][:10]}, {meta['device']}"
+             + (" — QUICK smoke run (--preset tiny)" if meta["quick"] else ""), "",
+             "| method | normalized return | normalized return (mean action) | return | reward Pearson | reward EPIC "
+             "| wall s | env steps |", "|---|---|---|---|---|---|---|---|"]
+    for r in records:
+        steps = "n/a" if r["env_steps"] is None else f"{r['env_steps']['mean']:.0f}"
+        lines.append(f"| {r['method']} | {_fmt(r['normalized_return'])} | {_fmt(r['normalized_return_mean_action'])} "
+                     f"| {_fmt(r['return_mean'])} | {_fmt(r['reward_pearson'])} | {_fmt(r['reward_epic'])} "
+                     f"| {_fmt(r['wall_s'], 0)} | {steps} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 per method")
+    p.add_argument("--quick", action="store_true", help="smoke run: --preset tiny")
+    p.add_argument("--only", default="", help="comma-separated algos (default: all)")
+    p.add_argument("--runs-dir", default=str(ROOT / "runs" / "table1"))
+    p.add_argument("--out", default=str(RESULTS / "table1.json"))
+    args = p.parse_args(argv)
+    only = {a for a in args.only.split(",") if a}
+    methods = [m for m in METHODS if not only or m[0] in only]
+    seeds = list(range(args.seeds))
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    records = []
+    for algo, ri in methods:
+        summaries = []
+        for seed in seeds:
+            run_dir = Path(args.runs_dir) / f"{algo}-{ri.replace(',', '')}-s{seed}"
+            cmd = command(algo, ri, seed, run_dir, args.quick)
+            t0 = time.time()
+            proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
+            if proc.returncode != 0:
+                print(proc.stdout[-2000:], proc.stderr[-2000:], file=sys.stderr)
+                raise SystemExit(f"failed ({proc.returncode}): {shlex.join(cmd)}")
+            summary = json.loads((run_dir / "summary.json").read_text())
+            summaries.append(summary)
+            print(f"{label(algo, ri)} seed {seed}: normalized_return={summary['normalized_return']:.3f} "
+                  f"pearson={summary.get('reward_pearson', 'n/a')} ({time.time() - t0:.0f} s)", flush=True)
+        template_dir = Path(args.runs_dir) / f"{algo}-{ri.replace(',', '')}-s{{seed}}"
+        template = shlex.join(["python", *command(algo, ri, "{seed}", template_dir, args.quick)[1:]])
+        records.append(aggregate(algo, ri, summaries, seeds, template))
+    meta = {"env": "gridworld", "seeds": seeds, "quick": args.quick, "commit": git_commit(), "device": device()}
+    for r in records:
+        r.update(commit=meta["commit"], device=meta["device"])
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({**meta, "records": records}, indent=2) + "\n")
+    table = markdown(records, meta)
+    out.with_suffix(".md").write_text(table)
+    print(table)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
