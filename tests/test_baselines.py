@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from envs import gridworld as gw
-from mairl_jax import data, normalizer
+from envs.base import EnvSpec, EnvState, StepOut
+from mairl_jax import data, evaluate, normalizer
 from mairl_jax.baselines import bc, dispatch, gail, gan_gcl, mgail
 from mairl_jax.baselines.ppo import Ppo, gae, ppo_config
 from mairl_jax.policy import Policy
@@ -111,6 +112,39 @@ def test_ppo_true_reward_vmapped_over_seeds(world):
     leaves = jax.tree.leaves(states.policy_params)
     assert all(np.array_equal(a, b) for a, b in zip(leaves, jax.tree.leaves(again.policy_params)))  # key-only
     assert not np.allclose(leaves[0][0], leaves[0][1])  # seeds differ
+
+
+@dataclasses.dataclass(frozen=True)
+class PointMass:
+    """Continuous probe: x in R^2, x' = x + 0.2 a, reward -|x|^2, 20-step episodes from x ~ U[-1, 1]^2."""
+
+    @property
+    def spec(self):
+        return EnvSpec("point", 2, 2, discrete=False, episode_length=20)
+
+    def reset(self, key):
+        key, k = jax.random.split(key)
+        return EnvState(obs=jax.random.uniform(k, (2,), minval=-1, maxval=1), t=jnp.int32(0), key=key, inner=None)
+
+    def step(self, state, action):
+        nxt = state.obs + 0.2 * jnp.clip(action, -1, 1)
+        t = state.t + 1
+        trunc = (t >= 20).astype(jnp.float32)
+        fresh = self.reset(state.key)
+        done = trunc > 0
+        new = EnvState(obs=jnp.where(done, fresh.obs, nxt), t=jnp.where(done, 0, t), key=fresh.key, inner=None)
+        return new, StepOut(next_obs=nxt, reward=-jnp.sum(state.obs**2), term=jnp.float32(0), trunc=trunc)
+
+
+def test_ppo_gaussian_policy_learns_point_mass():
+    cfg = dispatch.config_for("gail", "gridworld", "tiny")
+    env, policy = PointMass(), Policy(cfg.policy, 2, False)  # tanh-squashed Gaussian
+    ppo = Ppo(ppo_config(cfg, lr=1e-3, gamma=0.95), policy, env)
+    norm = normalizer.fit(jnp.zeros((2, 2)), jnp.zeros((2, 2)), jnp.zeros((2, 2)), enabled=False)
+    state, _ = ppo.make_chunk(30)(ppo.init(jax.random.PRNGKey(0), norm))
+    act = evaluate.policy_act_fn(policy, state.policy_params, norm, False)
+    # Staying put from U[-1, 1]^2 returns -20 * E|x|^2 = -13.3; walking to 0 at speed 0.2 costs about -1.3.
+    assert float(evaluate.episode_returns(env, act, jax.random.PRNGKey(1), 500).mean()) > -4.0
 
 
 # --- learning thresholds (tiny presets) --------------------------------------------------------------------
