@@ -6,11 +6,12 @@ python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upg
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 LOG=$OUT/gpu_log.txt
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee $LOG
-timeout 330 python3 -m experiments.train_expert --env halfcheetah ant --max-train-minutes 1.3 --out-dir /tmp/experts 2>&1 \
+timeout 330 python3 -m experiments.train_expert --env halfcheetah ant --max-train-minutes ${EXPERT_MINUTES:-1.3} --out-dir /tmp/experts 2>&1 \
   | grep -v -i warn | tee -a $LOG | tail -25
 mkdir -p experiments/experts $OUT/experts
 cp /tmp/experts/*.npz /tmp/experts/*_meta.json experiments/experts/ 2>/dev/null
 cp /tmp/experts/*.npz /tmp/experts/*_meta.json $OUT/experts/ 2>/dev/null
+[ "${1:-all}" = experts ] && exit 0
 timeout 120 python3 -m experiments.bench_throughput --env halfcheetah --chunks 2 --out $OUT/bench_halfcheetah.json 2>&1 \
   | grep -v -i warn | tail -3 | tee -a $LOG
 timeout 100 python3 -m mairl_jax.cli --env halfcheetah --train.iterations 20 --run-dir /tmp/hc_mairl 2>&1 \
