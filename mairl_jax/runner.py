@@ -124,6 +124,8 @@ def _train_loop(cfg, algo, state, expert, store, sink, key_eval, wall0) -> dict:
     stop = _Stop()
     old = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGINT)}
     progress, start, n_chunks = Progress(t.iterations, int(state.iteration)), time.time(), 0
+    print(f"{cfg.env}/{cfg.algo}: compiling the training chunk ({t.iters_per_chunk} iterations of {t.num_envs} envs x "
+          f"{t.horizon} steps); progress follows each chunk", flush=True)
     try:
         while int(state.iteration) < t.iterations:
             state, m = chunk(state, expert)
