@@ -1,0 +1,49 @@
+"""Tiny MAIRL on the brax envs in each gradient mode: finite losses and gradients, a checkpoint written.
+
+Demonstrations are random arrays of the env's sizes (this checks the plumbing, not learning).
+"""
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+pytest.importorskip("brax")
+
+from envs import registry  # noqa: E402
+from mairl_jax import data  # noqa: E402
+from mairl_jax.checkpoint import CheckpointStore  # noqa: E402
+from mairl_jax.config import preset_config  # noqa: E402
+from mairl_jax.trainer import Mairl  # noqa: E402
+
+
+def _fake_expert(spec, episodes=2, steps=10, seed=0):
+    rng = np.random.default_rng(seed)
+    eps = [(rng.normal(size=(steps + 1, spec.obs_dim)).astype(np.float32),
+            rng.uniform(-0.9, 0.9, size=(steps, spec.act_dim)).astype(np.float32),
+            np.zeros(steps, np.float32), False) for _ in range(episodes)]
+    return data.to_transitions(data.from_episodes(spec.name, eps))
+
+
+CASES = [("halfcheetah", "model"), ("ant", "imagined"), ("ant", "sim")]
+
+
+@pytest.mark.parametrize("env_name,gradient", CASES, ids=[f"{e}-{g}" for e, g in CASES])
+def test_tiny_mode_runs_finite_and_checkpoints(env_name, gradient, tmp_path):
+    cfg = preset_config(env_name, "tiny")
+    cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, gradient=gradient, warmup_iters=0,
+                                                             horizon=4, truncation=2 if gradient == "sim" else 0))
+    env = registry.make(env_name, differentiable=gradient == "sim")
+    expert = _fake_expert(env.spec)
+    algo = Mairl(cfg, env)
+    state = algo.init(jax.random.PRNGKey(0), expert)
+    update = jax.jit(algo.update)
+    for _ in range(2):
+        state, m = update(state, expert)
+    m = {k: float(v) for k, v in m.items()}
+    for k in ("disc_loss", "dyn_loss", "policy_loss", "grad_norm"):
+        assert np.isfinite(m[k]), (k, m)
+    assert m["grad_norm"] > 0 and m["policy_updated"] == 1.0 and m["nonfinite"] == 0
+    store = CheckpointStore(tmp_path / "ckpt")
+    store.save(int(state.iteration), state)
+    assert store.steps() == [2]
