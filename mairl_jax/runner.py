@@ -90,6 +90,21 @@ def prepare_run_dir(cfg: Config) -> Path:
     return run_dir
 
 
+def resume(cfg: Config, fresh_state):
+    """The run's state: the newest good checkpoint, else fresh_state (any pytree with an `iteration` field).
+
+    Returns (state, CheckpointStore, JsonlSink with rows up to the state's iteration, wall seconds so far).
+    """
+    run_dir = Path(cfg.run_dir)
+    store = ckpt.CheckpointStore(run_dir / "checkpoints", max_to_keep=cfg.train.keep_checkpoints)
+    restored = store.restore_latest(fresh_state)
+    state = fresh_state if restored is None else restored[1]
+    if restored is not None:
+        print(f"resumed from iteration {int(state.iteration)} ({run_dir / 'checkpoints'})", flush=True)
+    sink = JsonlSink(run_dir / "metrics.jsonl", int(state.iteration) if restored else None)
+    return state, store, sink, (sink.rows[-1]["wall_s"] if sink.rows else 0.0)
+
+
 def run(cfg: Config) -> dict:
     """Trains (or resumes) the run of cfg to cfg.train.iterations, evaluates, writes files. Returns the summary."""
     t = cfg.train
@@ -103,14 +118,7 @@ def run(cfg: Config) -> dict:
     expert = data.to_transitions(demos)
     algo = Mairl(cfg, env)
     key_init, key_eval = jax.random.split(jax.random.PRNGKey(cfg.seed))
-    state = algo.init(key_init, expert)
-    store = ckpt.CheckpointStore(run_dir / "checkpoints", max_to_keep=t.keep_checkpoints)
-    restored = store.restore_latest(state)
-    if restored is not None:
-        state = restored[1]
-        print(f"resumed from iteration {int(state.iteration)} ({run_dir / 'checkpoints'})", flush=True)
-    sink = JsonlSink(run_dir / "metrics.jsonl", int(state.iteration) if restored else None)
-    wall0 = sink.rows[-1]["wall_s"] if sink.rows else 0.0
+    state, store, sink, wall0 = resume(cfg, algo.init(key_init, expert))
     summary = _train_loop(cfg, algo, state, expert, store, sink, key_eval, wall0)
     store.close()
     return summary
