@@ -168,8 +168,8 @@ def sim_objective(policy_params, disc_params, env: Env, env_state: EnvState, key
         done = jnp.maximum(out.term, out.trunc)
         tr = Rollout(obs=state.obs, act=act, eps=eps, logp=logp, next_obs=out.next_obs, reward=out.reward,
                      term=out.term, trunc=out.trunc)
-        return (new_state, jnp.where(done > 0, 1.0, weight * spec.gamma)), (weight * r_hat, sg(tr))
+        return (new_state, jnp.where(done > 0, 1.0, weight * spec.gamma)), (weight * r_hat, sg(r_hat), sg(tr))
 
-    (new_state, _), (weighted, rollout) = jax.lax.scan(
+    (new_state, _), (weighted, r_hat, rollout) = jax.lax.scan(
         body, (env_state, jnp.ones((n,))), (jax.random.split(key, horizon), jnp.arange(horizon)))
-    return jnp.sum(weighted) / n, (sg(new_state), rollout, {"r_hat": jnp.mean(weighted)})
+    return jnp.sum(weighted) / n, (sg(new_state), rollout, {"r_hat": jnp.mean(r_hat), "model_err": jnp.float32(0.0)})

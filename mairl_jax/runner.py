@@ -144,7 +144,8 @@ def _train_loop(cfg, algo, state, expert, store, sink, key_eval, wall0) -> dict:
                    "return_mean": float(returns.mean()), **{k: float(np.asarray(v)[-1]) for k, v in m.items()},
                    **gridworld_reward_metrics(cfg, algo, state)[0]}
             sink.write(row)
-            progress.update(it, {k: row[k] for k in ("return_mean", "disc_loss", "dyn_loss", "model_err", "nonfinite")})
+            progress.update(it, {k: row[k] for k in ("return_mean", "reward_pearson", "disc_loss", "dyn_loss", "model_err",
+                                                     "nonfinite") if k in row})
             if int(state.nonfinite_streak) >= t.max_nonfinite:
                 raise RunError(f"halted at iteration {it}: {int(state.nonfinite_streak)} non-finite policy updates in a "
                                f"row (grad_norm={row['grad_norm']}); last good checkpoint: step {store.steps()[-1] if store.steps() else 'none'}")
