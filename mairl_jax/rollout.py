@@ -172,4 +172,4 @@ def sim_objective(policy_params, disc_params, env: Env, env_state: EnvState, key
 
     (new_state, _), (weighted, r_hat, rollout) = jax.lax.scan(
         body, (env_state, jnp.ones((n,))), (jax.random.split(key, horizon), jnp.arange(horizon)))
-    return jnp.sum(weighted) / n, (sg(new_state), rollout, {"r_hat": jnp.mean(r_hat), "model_err": jnp.float32(0.0)})
+    return jnp.sum(weighted) / n, (sg(new_state), rollout, {"r_hat": jnp.mean(r_hat)})
