@@ -111,6 +111,8 @@ def run(cfg: Config) -> dict:
     if t.iterations % t.iters_per_chunk:
         raise RunError(f"train.iterations ({t.iterations}) must be a multiple of train.iters_per_chunk ({t.iters_per_chunk})")
     run_dir = prepare_run_dir(cfg)
+    if t.float64:
+        jax.config.update("jax_enable_x64", True)
     env = make_env(cfg)
     demos = expert_demos(cfg, env)
     if cfg.env == "gridworld":
