@@ -98,7 +98,7 @@ class TrainConfig:
     """Replay buffer capacity in transitions (rounded down to a multiple of num_envs)."""
     float64: bool = False
     """Enable jax_enable_x64 for the process (sim-mode gradients over long horizons overflow in float32).
-    Env and buffer arrays become float64; network parameters stay float32. Not yet measured on MJX."""
+    Env computations become float64; the buffer and network parameters stay float32. Not yet measured on MJX."""
     max_nonfinite: int = 20
     """Halt after this many consecutive non-finite policy updates."""
     iters_per_chunk: int = 10
