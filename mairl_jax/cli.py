@@ -29,9 +29,14 @@ def parse(argv: list[str]) -> Config:
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--env", default="gridworld")
     pre.add_argument("--preset", default=None)
+    pre.add_argument("--algo", default="mairl")
     known, _ = pre.parse_known_args(argv)
     preset = known.preset or auto_preset(known.env)
+    from mairl_jax.baselines import dispatch
+
     default = preset_config(known.env, preset)
+    if known.algo in dispatch.ALGOS:  # a baseline's own preset is the default, so command-line flags win over it
+        default = dispatch.config_for(known.algo, known.env, preset)
     cfg = tyro.cli(Config, default=default, args=argv, description=__doc__)
     if cfg.run_dir is None:
         cfg = dataclasses.replace(cfg, run_dir=f"runs/{cfg.env}-{cfg.algo}-s{cfg.seed}")

@@ -39,7 +39,7 @@ def runner_for(algo: str) -> Callable[[Config], dict]:
     if algo not in _MODULES:
         raise ValueError(f"unknown baseline algo {algo!r} (choose from {', '.join(ALGOS)})")
     module = importlib.import_module(f"mairl_jax.baselines.{_MODULES[algo]}")
-    return lambda cfg: module.run(with_preset(cfg))
+    return module.run  # cfg comes from config_for (the CLI builds it so), so flags given by the user win
 
 
 def config_for(algo: str, env: str = "gridworld", preset: str = "paper", **top) -> Config:
