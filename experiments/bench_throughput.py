@@ -12,7 +12,6 @@ import json
 import time
 
 import jax
-import numpy as np
 
 from mairl_jax import data, evaluate
 from mairl_jax.cli import parse

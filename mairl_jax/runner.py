@@ -90,6 +90,13 @@ def prepare_run_dir(cfg: Config) -> Path:
     return run_dir
 
 
+def check_schedule(cfg: Config) -> None:
+    """Refuses an iteration count that the jitted chunks cannot reach exactly (one-line RunError)."""
+    t = cfg.train
+    if t.iterations % t.iters_per_chunk:
+        raise RunError(f"train.iterations ({t.iterations}) must be a multiple of train.iters_per_chunk ({t.iters_per_chunk})")
+
+
 def resume(cfg: Config, fresh_state):
     """The run's state: the newest good checkpoint, else fresh_state (any pytree with an `iteration` field).
 
@@ -108,8 +115,7 @@ def resume(cfg: Config, fresh_state):
 def run(cfg: Config) -> dict:
     """Trains (or resumes) the run of cfg to cfg.train.iterations, evaluates, writes files. Returns the summary."""
     t = cfg.train
-    if t.iterations % t.iters_per_chunk:
-        raise RunError(f"train.iterations ({t.iterations}) must be a multiple of train.iters_per_chunk ({t.iters_per_chunk})")
+    check_schedule(cfg)
     run_dir = prepare_run_dir(cfg)
     if t.float64:
         jax.config.update("jax_enable_x64", True)

@@ -23,8 +23,8 @@ import numpy as np
 from mairl_jax import checkpoint as ckpt
 from mairl_jax import data, evaluate, plots
 from mairl_jax.config import Config, preset_config
-from mairl_jax.logging import JsonlSink, Progress
-from mairl_jax.runner import RunError, expert_demos, make_env, prepare_run_dir, reference_returns
+from mairl_jax.logging import Progress
+from mairl_jax.runner import check_schedule, expert_demos, make_env, prepare_run_dir, reference_returns, resume
 
 # algo -> module under mairl_jax.baselines exposing run(cfg) -> summary
 _MODULES = {
@@ -101,19 +101,9 @@ def load_expert(cfg: Config, run_dir: Path):
 def run_loop(cfg: Config, env, demos, harness: Harness) -> dict:
     """Trains (or resumes from run_dir/checkpoints) to cfg.train.iterations, evaluates and writes the files."""
     t = cfg.train
-    if t.iterations % t.iters_per_chunk:
-        raise RunError(f"train.iterations ({t.iterations}) must be a multiple of train.iters_per_chunk "
-                       f"({t.iters_per_chunk})")
-    run_dir = Path(cfg.run_dir)
+    check_schedule(cfg)
     key_init, key_eval = jax.random.split(jax.random.PRNGKey(cfg.seed))
-    state = harness.init(key_init)
-    store = ckpt.CheckpointStore(run_dir / "checkpoints", max_to_keep=t.keep_checkpoints)
-    restored = store.restore_latest(state)
-    if restored is not None:
-        state = restored[1]
-        print(f"resumed from iteration {int(state.iteration)} ({run_dir / 'checkpoints'})", flush=True)
-    sink = JsonlSink(run_dir / "metrics.jsonl", int(state.iteration) if restored else None)
-    wall0 = sink.rows[-1]["wall_s"] if sink.rows else 0.0
+    state, store, sink, wall0 = resume(cfg, harness.init(key_init))
     eval_fn = jax.jit(lambda s, k: evaluate.episode_returns(env, harness.act_fn(s, False), k, t.eval_episodes))
     progress, start, n_chunks = Progress(t.iterations, int(state.iteration)), time.time(), 0
     try:
