@@ -43,30 +43,44 @@ def parse(argv: list[str]) -> Config:
     return cfg
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point; returns the process exit code."""
+def run_reported(fn, *extra_errors):
+    """Runs fn() -> result, mapping the project's errors to one stderr line. Returns (result | None, exit code).
+
+    Exit codes: 0 done, 2 bad input (config, demonstrations, checkpoints), 3 the run halted, 130 interrupted.
+    """
     from mairl_jax.checkpoint import CheckpointError, ConfigMismatchError
     from mairl_jax.data import DemoError
-    from mairl_jax.runner import RunError, run
+    from mairl_jax.runner import RunError
+
+    try:
+        return fn(), 0
+    except ConfigMismatchError as err:  # the whole diff, not only its first line
+        print(f"error: {err}", file=sys.stderr)
+        return None, 2
+    except RunError as err:
+        print(f"error: {str(err).splitlines()[0]}", file=sys.stderr)
+        return None, 3
+    except (DemoError, CheckpointError, ValueError, *extra_errors) as err:
+        print(f"error: {str(err).splitlines()[0]}", file=sys.stderr)
+        return None, 2
+    except KeyboardInterrupt:
+        print("interrupted: checkpoint written; run the same command to resume", file=sys.stderr)
+        return None, 130
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the process exit code."""
+    from mairl_jax.runner import run
 
     cfg = parse(sys.argv[1:] if argv is None else argv)
-    if cfg.algo not in ("mairl",):
+    if cfg.algo != "mairl":
         from mairl_jax.baselines import dispatch
         runner = dispatch.runner_for(cfg.algo)
     else:
         runner = run
-    try:
-        summary = runner(cfg)
-    except ConfigMismatchError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    except (DemoError, CheckpointError, RunError, ValueError) as err:
-        print(f"error: {str(err).splitlines()[0]}", file=sys.stderr)
-        return 2 if not isinstance(err, RunError) else 3
-    except KeyboardInterrupt:
-        print(f"interrupted: checkpoint written in {cfg.run_dir}/checkpoints; run the same command to resume",
-              file=sys.stderr)
-        return 130
+    summary, code = run_reported(lambda: runner(cfg))
+    if code:
+        return code
     keys = ("normalized_return", "return_mean", "reward_pearson", "reward_epic", "wall_s", "state_digest")
     print("summary: " + " ".join(f"{k}={summary[k]}" for k in keys if k in summary), flush=True)
     return 0

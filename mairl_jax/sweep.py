@@ -590,24 +590,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SweepError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    from mairl_jax.checkpoint import CheckpointError, ConfigMismatchError
-    from mairl_jax.data import DemoError
-    from mairl_jax.runner import RunError
+    from mairl_jax.cli import run_reported
 
-    try:
-        results = sweep(args)
-    except ConfigMismatchError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    except (SweepError, DemoError, CheckpointError, ValueError) as err:
-        print(f"error: {str(err).splitlines()[0]}", file=sys.stderr)
-        return 2
-    except RunError as err:
-        print(f"error: {str(err).splitlines()[0]}", file=sys.stderr)
-        return 3
-    except KeyboardInterrupt:
-        print("interrupted: checkpoint written; run the same command to resume", file=sys.stderr)
-        return 130
+    results, code = run_reported(lambda: sweep(args), SweepError)
+    if code:
+        return code
     for r in results:
         m = r["metrics"]
         shown = " ".join(f"{k}={m[k]['mean']:.4g}±{m[k]['std']:.2g}" for k in
