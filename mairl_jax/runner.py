@@ -45,6 +45,9 @@ def expert_demos(cfg: Config, env) -> data.Demonstrations:
                                       cfg.demo_episodes, cfg.demo_steps)
         return data.from_episodes("gridworld", episodes)
     path = cfg.demos or EXPERTS_DIR / f"{cfg.env}.npz"
+    if cfg.demos is None and not path.exists():
+        raise ValueError(f"no demonstrations for {cfg.env} at {path}: run `make expert ENV={cfg.env}` "
+                         "(GPU recommended) or pass --demos FILE")
     demos = data.load(path, obs_dim=spec.obs_dim, act_dim=spec.act_dim, env=cfg.env)
     if demos.num_episodes > cfg.demo_episodes:
         demos = data.from_episodes(demos.env, [(*demos.episode(i), bool(demos.terminated[i]))
