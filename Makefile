@@ -2,7 +2,8 @@
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-ENV ?= halfcheetah
+# halfcheetah once its demonstrations are shipped in experiments/experts/; GridWorld (self-contained) until then.
+ENV ?= $(if $(wildcard experiments/experts/halfcheetah.npz),halfcheetah,gridworld)
 ALGO ?= mairl
 SEED ?= 0
 SEEDS ?= 5
