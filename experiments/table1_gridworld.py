@@ -90,6 +90,29 @@ def markdown(records: list[dict], meta: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def learning_curves(methods, seeds, runs_dir: Path, path: Path) -> Path:
+    """Normalized evaluation return over the fraction of training, mean and min-max band over seeds."""
+    from mairl_jax.logging import read_jsonl
+    from mairl_jax.plots import seed_band
+
+    xs = np.linspace(0.0, 1.0, 21)
+    curves = {}
+    for algo, ri in methods:
+        per_seed = []
+        for seed in seeds:
+            run_dir = runs_dir / f"{algo}-{ri.replace(',', '')}-s{seed}"
+            rows = [r for r in read_jsonl(run_dir / "metrics.jsonl") if "return_mean" in r]
+            if not rows or not (run_dir / "summary.json").exists():
+                continue
+            s = json.loads((run_dir / "summary.json").read_text())
+            it = np.array([r["iteration"] for r in rows], float)
+            norm = (np.array([r["return_mean"] for r in rows]) - s["random_return"]) / (s["expert_return"] - s["random_return"])
+            per_seed.append(np.interp(xs, it / it[-1], norm))
+        if per_seed:
+            curves[label(algo, ri)] = np.stack(per_seed)
+    return Path(seed_band(curves, xs, path, ylabel="normalized return (x: fraction of training)"))
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 per method")
@@ -97,11 +120,16 @@ def main(argv=None) -> int:
     p.add_argument("--only", default="", help="comma-separated algos (default: all)")
     p.add_argument("--runs-dir", default=str(ROOT / "runs" / "table1"))
     p.add_argument("--out", default=str(RESULTS / "table1.json"))
+    p.add_argument("--plot-only", action="store_true", help="only redraw the learning-curve figure from --runs-dir")
     args = p.parse_args(argv)
     only = {a for a in args.only.split(",") if a}
     methods = [m for m in METHODS if not only or m[0] in only]
     seeds = list(range(args.seeds))
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    curves_png = Path(args.out).with_name("table1_curves.png")
+    if args.plot_only:
+        print(learning_curves(methods, seeds, Path(args.runs_dir), curves_png))
+        return 0
     records = []
     for algo, ri in methods:
         summaries = []
@@ -126,6 +154,7 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({**meta, "records": records}, indent=2) + "\n")
+    learning_curves(methods, seeds, Path(args.runs_dir), curves_png)
     table = markdown(records, meta)
     out.with_suffix(".md").write_text(table)
     print(table)
