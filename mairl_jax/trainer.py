@@ -116,6 +116,11 @@ class Mairl:
         (params, opt), m = jax.lax.scan(one, (state.dyn_params, state.dyn_opt), jax.random.split(key, cfg.updates_per_iter))
         return state.replace(dyn_params=params, dyn_opt=opt), jax.tree.map(jnp.mean, m)
 
+    def disc_loss_fn(self, state: TrainState, pol: Transitions, exp: Transitions):
+        """disc_params -> (loss, metrics) on B policy and B expert transitions (the AIRL loss; MGAIL swaps it)."""
+        return functools.partial(disc_loss, disc=self.disc, policy=self.policy, policy_params=state.policy_params,
+                                 norm=state.norm, pol=pol, exp=exp)
+
     def update_disc(self, state: TrainState, key: jax.Array, expert: Transitions):
         """K_D minibatch updates of D on B policy + B expert transitions. Returns (state, metrics)."""
         cfg, tx = self.cfg.disc, self.optimizers()[1]
@@ -125,9 +130,7 @@ class Mairl:
             k_pol, k_exp = jax.random.split(k)
             pol = rb.sample(state.buffer, k_pol, cfg.batch, cfg.recent_iters * self.cfg.train.horizon)
             exp = sample_expert(k_exp, expert, cfg.batch)
-            loss_fn = functools.partial(disc_loss, disc=self.disc, policy=self.policy,
-                                        policy_params=state.policy_params, norm=state.norm, pol=pol, exp=exp)
-            (_, m), grads = jax.value_and_grad(loss_fn, has_aux=True)(params)
+            (_, m), grads = jax.value_and_grad(self.disc_loss_fn(state, pol, exp), has_aux=True)(params)
             params, opt, _ = guarded_step(tx, params, opt, grads)
             return (params, opt), m
 

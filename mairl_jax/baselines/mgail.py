@@ -11,17 +11,11 @@ from __future__ import annotations
 import dataclasses
 import functools
 
-import jax
-import jax.numpy as jnp
-import optax
 
-from mairl_jax import buffer as rb
 from mairl_jax import evaluate
 from mairl_jax.baselines.dispatch import Harness, bind_data, run_loop, start
 from mairl_jax.baselines.gail import GailDiscriminator, gail_loss
 from mairl_jax.config import Config
-from mairl_jax.data import sample as sample_expert
-from mairl_jax.optim import guarded_step
 from mairl_jax.state import TrainState
 from mairl_jax.trainer import Mairl
 from mairl_jax.types import Transitions
@@ -42,24 +36,9 @@ class Mgail(Mairl):
     def disc(self) -> GailDiscriminator:
         return GailDiscriminator(self.cfg.disc)
 
-    def update_disc(self, state: TrainState, key: jax.Array, expert: Transitions):
-        """K_D GAIL BCE minibatch updates on B policy (recent buffer rows) + B expert transitions."""
-        cfg, tx = self.cfg.disc, self.optimizers()[1]
-
-        def one(carry, k):
-            params, opt = carry
-            k_pol, k_exp = jax.random.split(k)
-            pol = rb.sample(state.buffer, k_pol, cfg.batch, cfg.recent_iters * self.cfg.train.horizon)
-            exp = sample_expert(k_exp, expert, cfg.batch)
-            loss_fn = functools.partial(gail_loss, disc=self.disc, norm=state.norm, pol=pol, exp=exp)
-            (_, m), grads = jax.value_and_grad(loss_fn, has_aux=True)(params)
-            params, opt, _ = guarded_step(tx, params, opt, grads)
-            return (params, opt), m
-
-        keys = jax.random.split(key, cfg.updates_per_iter)
-        (params, opt), m = jax.lax.scan(one, (state.disc_params, state.disc_opt), keys)
-        ema = optax.incremental_update(params, state.disc_ema, cfg.ema)
-        return state.replace(disc_params=params, disc_opt=opt, disc_ema=ema), jax.tree.map(jnp.mean, m)
+    def disc_loss_fn(self, state: TrainState, pol: Transitions, exp: Transitions):
+        """The GAIL BCE on D(s, a); the rest of Mairl.update_disc (sampling, K_D steps, EMA) is shared."""
+        return functools.partial(gail_loss, disc=self.disc, norm=state.norm, pol=pol, exp=exp)
 
 
 def harness(cfg: Config, env, expert: Transitions) -> Harness:
