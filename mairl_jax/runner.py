@@ -151,9 +151,7 @@ def _train_loop(cfg, algo, state, expert, store, sink, key_eval, wall0) -> dict:
             n_chunks += 1
             it = int(state.iteration)
             returns = np.asarray(eval_fn(state, jax.random.fold_in(key_eval, it)))
-            row = {"iteration": it, "env_steps": int(state.env_steps), "wall_s": wall0 + time.time() - start,
-                   "return_mean": float(returns.mean()), **{k: float(np.asarray(v)[-1]) for k, v in m.items()},
-                   **gridworld_reward_metrics(cfg, algo, state)[0]}
+            row = metrics_row(state, m, returns, wall0 + time.time() - start, gridworld_reward_metrics(cfg, algo, state)[0])
             sink.write(row)
             progress.update(it, {k: row[k] for k in ("return_mean", "reward_pearson", "disc_loss", "dyn_loss", "model_err",
                                                      "nonfinite") if k in row})
@@ -168,6 +166,13 @@ def _train_loop(cfg, algo, state, expert, store, sink, key_eval, wall0) -> dict:
         for s, h in old.items():
             signal.signal(s, h)
     return finalize(cfg, algo, state, sink, key_eval)
+
+
+def metrics_row(state, chunk_metrics: dict, returns, wall_s: float, extra: dict) -> dict:
+    """One metrics.jsonl row after a chunk: counters, eval return, the chunk's last-iteration metrics, extras."""
+    return {"iteration": int(state.iteration), "env_steps": int(state.env_steps), "wall_s": wall_s,
+            "return_mean": float(np.mean(returns)), **{k: float(np.asarray(v)[-1]) for k, v in chunk_metrics.items()},
+            **extra}
 
 
 def gridworld_reward_metrics(cfg: Config, algo: Mairl, state) -> tuple[dict, np.ndarray | None]:

@@ -24,7 +24,8 @@ from mairl_jax import checkpoint as ckpt
 from mairl_jax import data, evaluate, plots
 from mairl_jax.config import Config, preset_config
 from mairl_jax.logging import Progress
-from mairl_jax.runner import check_schedule, expert_demos, make_env, prepare_run_dir, reference_returns, resume
+from mairl_jax.runner import (check_schedule, expert_demos, make_env, metrics_row, prepare_run_dir, reference_returns,
+                              resume)
 
 # algo -> module under mairl_jax.baselines exposing run(cfg) -> summary
 _MODULES = {
@@ -112,9 +113,7 @@ def run_loop(cfg: Config, env, demos, harness: Harness) -> dict:
             n_chunks += 1
             it = int(state.iteration)
             returns = np.asarray(eval_fn(state, jax.random.fold_in(key_eval, it)))
-            row = {"iteration": it, "env_steps": int(state.env_steps), "wall_s": wall0 + time.time() - start,
-                   "return_mean": float(returns.mean()), **{k: float(np.asarray(v)[-1]) for k, v in m.items()},
-                   **reward_metrics(cfg, env, harness, state)[0]}
+            row = metrics_row(state, m, returns, wall0 + time.time() - start, reward_metrics(cfg, env, harness, state)[0])
             sink.write(row)
             progress.update(it, {k: row[k] for k in harness.curve_keys if k in row})
             if n_chunks % t.checkpoint_every == 0 or it >= t.iterations:
