@@ -154,7 +154,7 @@ def preset_config(env: str, preset: str, **top) -> Config:
             num_envs=64, horizon=20, iterations=300, warmup_iters=10, gamma=0.9, buffer_size=64 * 20 * 50,
             eval_episodes=1000, iters_per_chunk=10, checkpoint_every=5,
             # alpha = 1: the expert is soft-optimal at temperature 1, so this is AIRL's optimum. With the
-            # paper's 0.1 the policy overshoots the expert (return 15.7 vs 12.2) and g drifts (Pearson ~0.6).
+            # paper's 0.1 the policy overshoots the expert's return and g drifts from the true reward.
             entropy_weight=1.0,
         )
         dyn = DynamicsConfig(lr=1e-3, updates_per_iter=2)
