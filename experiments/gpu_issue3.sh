@@ -11,14 +11,23 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee $LOG
 if [ "${1:-bench}" = experts ]; then
   # MJX is launch-bound at these batches, so two PPO processes on one GPU fill each other's gaps.
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45
+  mkdir -p /tmp/extras experiments/experts
+  START=$SECONDS
   for env in ${EXPERT_ENVS:-halfcheetah ant}; do
-    timeout ${EXPERT_TIMEOUT:-560} python3 -m experiments.train_expert --env $env --num-evals ${EXPERT_EVALS:-16} \
-      --max-train-minutes ${EXPERT_MINUTES:-4.5} --out-dir /tmp/experts > $OUT/expert_$env.log 2>&1 &
+    ( timeout ${EXPERT_TIMEOUT:-540} python3 -m experiments.train_expert --env $env --num-evals ${EXPERT_EVALS:-16} \
+        --max-train-minutes ${EXPERT_MINUTES:-4.5} --out-dir /tmp/experts > /tmp/extras/expert_$env.log 2>&1
+      cp /tmp/experts/$env.npz /tmp/experts/${env}_meta.json $OUT/ experiments/experts/ 2>/dev/null
+      # A MAIRL probe on the fresh demos in the time left (shares the GPU with the other expert).
+      left=$(( ${PROBE_END:-565} - (SECONDS - START) ))
+      [ -f experiments/experts/$env.npz ] && [ $left -gt 60 ] && timeout $left python3 -m mairl_jax.cli --env $env \
+        --reward-input s,a --train.iters-per-chunk 10 --run-dir /tmp/extras/probe_$env > /tmp/extras/probe_$env.log 2>&1
+    ) &
   done
   wait
-  grep -h -v -i warn $OUT/expert_*.log | grep -E "ppo step|expert return|budget|Error|error" | tee -a $LOG
-  cp /tmp/experts/*.npz /tmp/experts/*_meta.json $OUT/ 2>/dev/null
-  (cd /tmp/experts && tar czf $OUT/expert_extras.tgz *.pkl *.html 2>/dev/null)
+  grep -h -v -i warn /tmp/extras/expert_*.log | grep -E "ppo step|expert return|budget|Error|error" | tee -a $LOG
+  tail -n 4 /tmp/extras/probe_*.log | tee -a $LOG
+  cp /tmp/experts/*.html /tmp/experts/*.pkl /tmp/extras/ 2>/dev/null
+  tar czf $OUT/extras.tgz -C /tmp extras
   ls -la $OUT
   exit 0
 fi

@@ -167,10 +167,14 @@ def preset_config(env: str, preset: str, **top) -> Config:
             disc = dataclasses.replace(disc, batch=128)
             dyn = dataclasses.replace(dyn, batch=128, d_model=32, lr=3e-3, updates_per_iter=4)
         return Config(env=env, preset=preset, policy=pol, disc=disc, dynamics=dyn, train=train, **top)
-    # Continuous control (brax): the paper's sizes on a GPU, smaller batches on a CPU.
-    train = TrainConfig(num_envs=256, horizon=100, iterations=300, warmup_iters=10, gamma=0.99,
-                        buffer_size=1_000_000, eval_episodes=100, iters_per_chunk=5, checkpoint_every=4)
-    cfg = Config(env=env, preset=preset, train=train, demo_episodes=50, demo_steps=1000, **top)
+    # Continuous control (brax): the paper's sizes (T = 100, B = 512, 1M buffer, alpha = 0.1) on a GPU, smaller
+    # batches on a CPU. Not in the paper: 10-step gradient segments (the authors' code), K_F = 10 model updates
+    # per iteration (one is far too few for useful Jacobians), and 50-iteration chunks because each learning-curve
+    # evaluation is 1000 sequential env steps, as long as ten iterations of collection.
+    train = TrainConfig(num_envs=256, horizon=100, iterations=1000, warmup_iters=10, gamma=0.99, truncation=10,
+                        buffer_size=1_000_000, eval_episodes=100, iters_per_chunk=50, checkpoint_every=2)
+    cfg = Config(env=env, preset=preset, train=train, demo_episodes=50, demo_steps=1000,
+                 dynamics=DynamicsConfig(lr=3e-4, updates_per_iter=10), disc=DiscConfig(updates_per_iter=2), **top)
     if preset == "cpu":
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(
             train, num_envs=16, horizon=50, iterations=200, buffer_size=200_000, eval_episodes=4, iters_per_chunk=2))
@@ -179,8 +183,8 @@ def preset_config(env: str, preset: str, **top) -> Config:
             cfg,
             train=dataclasses.replace(train, num_envs=4, horizon=8, iterations=4, warmup_iters=2, buffer_size=4096,
                                       eval_episodes=2, iters_per_chunk=2, checkpoint_every=1),
-            disc=dataclasses.replace(cfg.disc, batch=32),
-            dynamics=dataclasses.replace(cfg.dynamics, batch=32, d_model=16),
+            disc=dataclasses.replace(cfg.disc, batch=32, updates_per_iter=1),
+            dynamics=dataclasses.replace(cfg.dynamics, batch=32, d_model=16, updates_per_iter=1),
         )
     return cfg
 

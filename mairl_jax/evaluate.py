@@ -37,6 +37,38 @@ def policy_act_fn(policy, params, norm, deterministic: bool) -> Callable:
     return lambda obs, k: policy.act(params, norm.obs(obs), policy.noise(k, obs.shape[:1]))[0]
 
 
+# Jitted evaluators, one per (env object, policy, episodes, mode): a sweep's per-seed finalize and every chunk
+# of a run reuse one compiled program instead of retracing a closure over new parameters (minutes on MJX).
+_EVALUATORS: dict = {}
+
+
+def _cached(key: tuple, env: Env, make: Callable) -> Callable:
+    if key not in _EVALUATORS:
+        _EVALUATORS[key] = (env, jax.jit(make()))  # env kept alive so id(env) stays unique
+    return _EVALUATORS[key][1]
+
+
+def policy_returns(env: Env, policy, params, norm, key: jax.Array, episodes: int, deterministic: bool) -> jax.Array:
+    """episode_returns [episodes] of a Policy with (params, norm); compiled once per env/policy/episodes/mode."""
+    fn = _cached((id(env), policy, episodes, deterministic, "returns"), env, lambda: lambda p, n, k: episode_returns(
+        env, policy_act_fn(policy, p, n, deterministic), k, episodes))
+    return fn(params, norm, key)
+
+
+def random_returns(env: Env, key: jax.Array, episodes: int) -> jax.Array:
+    """episode_returns [episodes] of uniform random actions; compiled once per env and episodes."""
+    fn = _cached((id(env), episodes, "random"), env, lambda: lambda k: episode_returns(
+        env, random_act_fn(env.spec), k, episodes))
+    return fn(key)
+
+
+def policy_episode(env: Env, policy, params, norm, key: jax.Array):
+    """record_episode of the mean-action policy: states stacked [episode_length, ...]; compiled once per env."""
+    fn = _cached((id(env), policy, "episode"), env, lambda: lambda p, n, k: record_episode(
+        env, policy_act_fn(policy, p, n, True), k))
+    return fn(params, norm, key)
+
+
 def random_act_fn(spec) -> Callable:
     """Uniform random actions: one-hot of a uniform index (discrete) or uniform in [-1, 1]."""
     if spec.discrete:

@@ -57,15 +57,15 @@ def expert_demos(cfg: Config, env) -> data.Demonstrations:
 
 def reference_returns(cfg: Config, env, demos: data.Demonstrations, key) -> tuple[float, float]:
     """(expert_return, random_return) on the same evaluator as the policy (GridWorld) or from the expert's meta."""
-    rand = float(np.mean(evaluate.episode_returns(env, evaluate.random_act_fn(env.spec), key, cfg.train.eval_episodes)))
+    rand = float(np.mean(evaluate.random_returns(env, key, cfg.train.eval_episodes)))
     if cfg.env == "gridworld":
         from envs import gridworld as gw
         act = evaluate.tabular_act_fn(gw.expert_policy(env, cfg.train.gamma))
         return float(np.mean(evaluate.episode_returns(env, act, key, cfg.train.eval_episodes))), rand
     meta = EXPERTS_DIR / f"{cfg.env}_meta.json"
     if meta.exists():
-        m = json.loads(meta.read_text())
-        return float(m["expert_return_mean"]), float(m.get("random_return_mean", rand))
+        m = json.loads(meta.read_text())  # written by experiments/train_expert.py
+        return float(m["expert_return"]["mean"]), float(m["random_return"]["mean"])
     return float(np.mean(demos.returns())), rand
 
 
@@ -138,8 +138,6 @@ def run(cfg: Config) -> dict:
 def _train_loop(cfg, algo, state, expert, store, sink, key_eval, wall0) -> dict:
     t = cfg.train
     chunk = algo.make_chunk()
-    eval_fn = jax.jit(lambda s, k: evaluate.episode_returns(
-        algo.env, evaluate.policy_act_fn(algo.policy, s.policy_params, s.norm, False), k, t.eval_episodes))
     stop = _Stop()
     old = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGINT)}
     progress, start, n_chunks = Progress(t.iterations, int(state.iteration)), time.time(), 0
@@ -150,7 +148,8 @@ def _train_loop(cfg, algo, state, expert, store, sink, key_eval, wall0) -> dict:
             state, m = chunk(state, expert)
             n_chunks += 1
             it = int(state.iteration)
-            returns = np.asarray(eval_fn(state, jax.random.fold_in(key_eval, it)))
+            returns = np.asarray(evaluate.policy_returns(algo.env, algo.policy, state.policy_params, state.norm,
+                                                         jax.random.fold_in(key_eval, it), t.eval_episodes, False))
             row = metrics_row(state, m, returns, wall0 + time.time() - start, gridworld_reward_metrics(cfg, algo, state)[0])
             sink.write(row)
             progress.update(it, {k: row[k] for k in ("return_mean", "reward_pearson", "disc_loss", "dyn_loss", "model_err",
@@ -191,8 +190,8 @@ def finalize(cfg: Config, algo: Mairl, state, sink: JsonlSink, key_eval) -> dict
     expert_ret, random_ret = reference_returns(cfg, env, None if cfg.env == "gridworld" else expert_demos(cfg, env), demos_key)
     ret = {}
     for name, det, k in (("", False, k_sto), ("_mean_action", True, k_det)):
-        act = evaluate.policy_act_fn(algo.policy, state.policy_params, state.norm, det)
-        ret[name] = np.asarray(jax.jit(lambda k: evaluate.episode_returns(env, act, k, t.eval_episodes))(k))
+        ret[name] = np.asarray(evaluate.policy_returns(env, algo.policy, state.policy_params, state.norm, k,
+                                                       t.eval_episodes, det))
     norm = lambda r: (r - random_ret) / (expert_ret - random_ret)
     summary = {
         "env": cfg.env, "algo": cfg.algo, "reward_input": cfg.reward_input, "seed": cfg.seed, "gradient": t.gradient,
@@ -214,8 +213,7 @@ def finalize(cfg: Config, algo: Mairl, state, sink: JsonlSink, key_eval) -> dict
                               run_dir / "reward_heatmaps.png", title=f"MAIRL({cfg.reward_input}) seed {cfg.seed}")
     if hasattr(env, "sys"):  # brax envs: one mean-action episode for brax's html viewer
         from envs.brax_envs import save_html
-        act = evaluate.policy_act_fn(algo.policy, state.policy_params, state.norm, True)
-        states = jax.jit(lambda k: evaluate.record_episode(env, act, k))(k_det)
+        states = evaluate.policy_episode(env, algo.policy, state.policy_params, state.norm, k_det)
         summary["rollout_html"] = save_html(str(run_dir / "rollout.html"), env, states)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
