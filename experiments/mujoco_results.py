@@ -1,0 +1,138 @@
+"""MAIRL on the MJX envs over seeds, the time to normalized return 0.9, and the throughput ratio.
+
+    python -m experiments.mujoco_results [--envs halfcheetah,ant] [--seeds 5] [--gradient model]
+        [--reward-input s,a] [--runs-dir runs/mujoco] [--out docs/results/mujoco.json] [--no-bench] [-- cli flags]
+
+Per env: one `python -m mairl_jax.sweep` (all seeds in one vmapped program) and, unless --no-bench, one
+`python -m experiments.bench_throughput` at the same batch. The record (merged into --out by env, algo,
+reward_input, gradient) holds normalized_return mean and std over seeds (stochastic policy and mean action,
+100 test episodes per seed), minutes_to_0.9 and env_steps_to_0.9 (the first learning-curve evaluation at which
+the seeds' mean normalized return reaches 0.9; wall clock from the sweep's start, compile included; null if
+never), throughput_ratio (training over pure simulation env steps/s), the command, commit and card.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from experiments.table1_gridworld import ROOT, device, git_commit
+from mairl_jax.logging import read_jsonl
+
+RESULTS = ROOT / "docs" / "results"
+TARGET = 0.9
+
+
+def sweep_command(env: str, seeds: int, reward_input: str, gradient: str, run_dir: Path, extra: list[str]) -> list[str]:
+    """The sweep subprocess of one env."""
+    return [sys.executable, "-m", "mairl_jax.sweep", "--env", env, "--seeds", str(seeds), "--reward-input",
+            reward_input, "--train.gradient", gradient, "--run-dir", str(run_dir), *extra]
+
+
+def time_to_target(seed_rows: list[list[dict]], expert: float, random: float, target: float = TARGET):
+    """(minutes, env_steps) at the first evaluation whose mean normalized return over seeds >= target, else
+    (None, None). seed_rows: per seed, the metrics.jsonl rows (same iterations for every seed of a sweep)."""
+    by_iter: dict[int, list[dict]] = {}
+    for rows in seed_rows:
+        for r in rows:
+            if "return_mean" in r:
+                by_iter.setdefault(int(r["iteration"]), []).append(r)
+    for it in sorted(by_iter):
+        rows = by_iter[it]
+        if len(rows) == len(seed_rows):
+            norm = np.mean([(r["return_mean"] - random) / (expert - random) for r in rows])
+            if norm >= target:
+                return float(max(r["wall_s"] for r in rows) / 60.0), int(rows[0]["env_steps"])
+    return None, None
+
+
+def _stat(values: list[float]) -> dict:
+    return {"mean": float(np.mean(values)), "std": float(np.std(values))}
+
+
+def env_record(env: str, seeds: int, reward_input: str, gradient: str, point_dir: Path, cmd: list[str]) -> dict:
+    """The mujoco.json record of one finished sweep (point_dir = the sweep's grid point directory)."""
+    summaries = [json.loads((point_dir / f"seed_{k}" / "summary.json").read_text()) for k in range(seeds)]
+    rows = [read_jsonl(point_dir / f"seed_{k}" / "metrics.jsonl") for k in range(seeds)]
+    expert, random = summaries[0]["expert_return"], summaries[0]["random_return"]
+    minutes, steps = time_to_target(rows, expert, random)
+    sweep = json.loads((point_dir / "sweep.json").read_text())
+    return {
+        "env": env, "algo": "mairl", "reward_input": reward_input, "gradient": gradient, "seeds": list(range(seeds)),
+        "normalized_return": _stat([s["normalized_return"] for s in summaries]),
+        "normalized_return_mean_action": _stat([s["normalized_return_mean_action"] for s in summaries]),
+        "return_mean": _stat([s["return_mean"] for s in summaries]),
+        "return_mean_action": _stat([s["return_mean_action"] for s in summaries]),
+        "expert_return": expert, "random_return": random,
+        "per_seed_normalized_return": [s["normalized_return"] for s in summaries],
+        "minutes_to_0.9": minutes, "env_steps_to_0.9": steps,
+        "train_wall_s": sweep["train_wall_s"], "env_steps": summaries[0]["env_steps"],
+        "command": shlex.join(["python", *cmd[1:]]),
+    }
+
+
+def bench(env: str, gradient: str, extra: list[str]) -> dict | None:
+    """bench_throughput's record for env at the sweep's batch, or None if it failed."""
+    out = Path("/tmp") / f"bench_{env}_{gradient}.json"
+    cmd = [sys.executable, "-m", "experiments.bench_throughput", "--env", env, "--train.gradient", gradient,
+           "--out", str(out), *extra]
+    proc = subprocess.run(cmd, cwd=ROOT)
+    return json.loads(out.read_text()) if proc.returncode == 0 and out.exists() else None
+
+
+def merge(out: Path, records: list[dict]) -> None:
+    """Writes records into out, replacing earlier ones of the same env/algo/reward_input/gradient."""
+    key = lambda r: (r["env"], r["algo"], r["reward_input"], r["gradient"])
+    old = json.loads(out.read_text())["records"] if out.exists() else []
+    new_keys = {key(r) for r in records}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"records": [r for r in old if key(r) not in new_keys] + records}, indent=2) + "\n")
+
+
+def markdown_row(r: dict) -> str:
+    """One line of the RESULTS.md table."""
+    fmt = lambda s: f"{s['mean']:.2f} ± {s['std']:.2f}"
+    minutes = "not reached" if r["minutes_to_0.9"] is None else f"{r['minutes_to_0.9']:.1f}"
+    ratio = "n/a" if r.get("throughput_ratio") is None else f"{r['throughput_ratio']:.2f}"
+    return (f"| {r['env']} | mairl({r['reward_input']}) {r['gradient']} | {len(r['seeds'])} | {fmt(r['normalized_return'])} "
+            f"| {fmt(r['normalized_return_mean_action'])} | {minutes} | {ratio} | {r['card']} |")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--envs", default="halfcheetah,ant")
+    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--reward-input", default="s,a", choices=["s", "s,a"])
+    p.add_argument("--gradient", default="model", choices=["model", "imagined", "sim"])
+    p.add_argument("--runs-dir", default=str(ROOT / "runs" / "mujoco"))
+    p.add_argument("--out", default=str(RESULTS / "mujoco.json"))
+    p.add_argument("--no-bench", action="store_true", help="skip the throughput benchmark")
+    args, extra = p.parse_known_args(argv)
+    extra = [a for a in extra if a != "--"]
+    records, failed = [], []
+    for env in [e for e in args.envs.split(",") if e]:
+        run_dir = Path(args.runs_dir) / f"{env}-{args.gradient}-{args.reward_input.replace(',', '')}"
+        cmd = sweep_command(env, args.seeds, args.reward_input, args.gradient, run_dir, extra)
+        print("$", shlex.join(cmd), flush=True)
+        if subprocess.run(cmd, cwd=ROOT).returncode != 0:
+            failed.append(env)
+            continue
+        rec = env_record(env, args.seeds, args.reward_input, args.gradient, run_dir / "base", cmd)
+        b = None if args.no_bench else bench(env, args.gradient, extra)
+        rec.update(throughput_ratio=b and b["throughput_ratio"], pure_sim_steps_per_s=b and b["pure_sim_steps_per_s"],
+                   train_steps_per_s=b and b["train_steps_per_s"], commit=git_commit(), card=device())
+        records.append(rec)
+        print(markdown_row(rec), flush=True)
+    merge(Path(args.out), records)
+    if failed:
+        print(f"failed: {', '.join(failed)}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
