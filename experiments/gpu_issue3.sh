@@ -31,9 +31,8 @@ if [ "${1:-bench}" = experts ]; then
   ls -la $OUT
   exit 0
 fi
-timeout 120 python3 -m experiments.bench_throughput --env halfcheetah --chunks 2 --out $OUT/bench_halfcheetah.json 2>&1 \
-  | grep -v -i warn | tail -3 | tee -a $LOG
-timeout 100 python3 -m mairl_jax.cli --env halfcheetah --train.iterations 20 --run-dir /tmp/hc_mairl 2>&1 \
-  | grep -v -i warn | tail -8 | tee -a $LOG
-cp /tmp/hc_mairl/summary.json $OUT/hc_mairl_summary.json 2>/dev/null
+# Seeds sweep per env + throughput bench -> docs/results/mujoco.json; the run dirs come back as one archive.
+timeout ${RESULTS_TIMEOUT:-560} python3 -m experiments.mujoco_results --envs ${ENVS:-halfcheetah,ant} --seeds ${SEEDS:-5} \
+  --runs-dir /tmp/mujoco --out $OUT/mujoco.json -- ${FLAGS:-} 2>&1 | grep -v -i warn | tee -a $LOG
+tar czf $OUT/mujoco_runs.tgz -C /tmp --exclude checkpoints mujoco
 ls -la $OUT

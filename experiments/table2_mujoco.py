@@ -129,13 +129,11 @@ def aggregate(env: str, algo: str, reward_input: str, summaries: list[dict], see
               failed=()) -> dict:
     """One table record from the summaries of the seeds that finished (`seeds`); `failed` lists the others
     ({seed, returncode, stderr_tail, ...}). table1's record with the GridWorld reward metrics dropped."""
-    rec = t1.aggregate(algo, reward_input, summaries, list(seeds), cmd_template)
-    for key in set(t1.STATS) - set(STATS):
-        del rec[key]
-    rec.update({key: _stat(summaries, key) for key in STATS})
-    rec["per_seed"] = {key: [s.get(key) for s in summaries] for key in (*STATS, "process_s", "state_digest")}
-    rec["failed"] = list(failed)
-    return {"env": env, **rec}
+    base = t1.aggregate(algo, reward_input, summaries, list(seeds), cmd_template)
+    return {"env": env, **{k: base[k] for k in ("method", "algo", "reward_input", "seeds")},
+            **{key: _stat(summaries, key) for key in STATS},
+            "per_seed": {key: [s.get(key) for s in summaries] for key in (*STATS, "process_s", "state_digest")},
+            "failed": list(failed), "command": base["command"]}
 
 
 def expert_record(env: str, experts_dir=EXPERTS) -> dict:
@@ -201,7 +199,8 @@ def markdown(records: list[dict], meta: dict) -> str:
 
 
 def _curve(rdir: Path):
-    """(env_steps [n], normalized eval return [n]) of a finished run's metrics.jsonl; None if it has none."""
+    """(env_steps [n], normalized eval return [n], final normalized_return of summary.json) of a finished run;
+    None if it has no evaluation rows or no summary."""
     from mairl_jax.logging import read_jsonl
 
     rows = [r for r in read_jsonl(rdir / "metrics.jsonl") if "return_mean" in r]
@@ -209,12 +208,12 @@ def _curve(rdir: Path):
         return None
     s = json.loads((rdir / "summary.json").read_text())
     norm = (np.array([r["return_mean"] for r in rows]) - s["random_return"]) / (s["expert_return"] - s["random_return"])
-    return np.array([r.get("env_steps", 0) for r in rows], float), norm
+    return np.array([r.get("env_steps", 0) for r in rows], float), norm, s["normalized_return"]
 
 
 def learning_curves(env: str, methods, seeds, runs_dir, path, points: int = 41) -> Path:
     """Normalized evaluation return over env steps per method, mean and min-max band over seeds. A method
-    without env interaction (BC: env_steps stays 0) is drawn flat at its final values across the axis."""
+    without env interaction (BC: env_steps stays 0) is drawn flat at its final evaluation (summary.json)."""
     from mairl_jax.plots import seed_band
 
     runs = {label(a, ri): [c for seed in seeds if (c := _curve(run_dir(runs_dir, env, a, ri, seed))) is not None]
@@ -224,9 +223,9 @@ def learning_curves(env: str, methods, seeds, runs_dir, path, points: int = 41) 
     curves = {}
     for name, cs in runs.items():
         if cs and max(c[0].max() for c in cs) > 0:
-            curves[name] = np.stack([np.interp(xs, st, nr, left=np.nan, right=np.nan) for st, nr in cs])
+            curves[name] = np.stack([np.interp(xs, st, nr, left=np.nan, right=np.nan) for st, nr, _ in cs])
         elif cs:
-            curves[f"{name} (no env steps: final)"] = np.stack([np.full(points, nr[-1]) for _, nr in cs])
+            curves[f"{name} (no env steps: final)"] = np.stack([np.full(points, final) for *_, final in cs])
     return Path(seed_band(curves, xs, path, ylabel=f"{env}: normalized return (x: env steps, 0..{top:.3g})"))
 
 
