@@ -16,11 +16,14 @@ if [ "${1:-bench}" = experts ]; then
   for env in ${EXPERT_ENVS:-halfcheetah ant}; do
     ( timeout ${EXPERT_TIMEOUT:-540} python3 -m experiments.train_expert --env $env --num-evals ${EXPERT_EVALS:-16} \
         --max-train-minutes ${EXPERT_MINUTES:-4.5} --out-dir /tmp/experts > /tmp/extras/expert_$env.log 2>&1
-      cp /tmp/experts/$env.npz /tmp/experts/${env}_meta.json $OUT/ experiments/experts/ 2>/dev/null
+      # runs/ is git-ignored, so a warm machine keeps this copy for the next call (bench mode restores it).
+      mkdir -p runs/gpu_experts
+      for d in $OUT experiments/experts runs/gpu_experts; do cp /tmp/experts/$env.npz /tmp/experts/${env}_meta.json $d/; done
       # A MAIRL probe on the fresh demos in the time left (shares the GPU with the other expert).
       left=$(( ${PROBE_END:-565} - (SECONDS - START) ))
-      [ -f experiments/experts/$env.npz ] && [ $left -gt 60 ] && timeout $left python3 -m mairl_jax.cli --env $env \
-        --reward-input s,a --train.iters-per-chunk 10 --run-dir /tmp/extras/probe_$env > /tmp/extras/probe_$env.log 2>&1
+      [ -f experiments/experts/$env.npz ] && [ $left -gt 100 ] && timeout $left python3 -m mairl_jax.cli --env $env \
+        --reward-input s,a --train.iters-per-chunk 10 --train.max-minutes $(( (left - 90) / 60 )).5 \
+        --train.eval-episodes 20 --run-dir /tmp/extras/probe_$env > /tmp/extras/probe_$env.log 2>&1
     ) &
   done
   wait
@@ -31,6 +34,7 @@ if [ "${1:-bench}" = experts ]; then
   ls -la $OUT
   exit 0
 fi
+for f in runs/gpu_experts/*; do [ -f experiments/experts/$(basename $f) ] || cp $f experiments/experts/; done 2>/dev/null
 # Seeds sweep per env + throughput bench -> docs/results/mujoco.json; the run dirs come back as one archive.
 timeout ${RESULTS_TIMEOUT:-560} python3 -m experiments.mujoco_results --envs ${ENVS:-halfcheetah,ant} --seeds ${SEEDS:-5} \
   --runs-dir /tmp/mujoco --out $OUT/mujoco.json -- ${FLAGS:-} 2>&1 | grep -v -i warn | tee -a $LOG

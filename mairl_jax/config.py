@@ -101,6 +101,9 @@ class TrainConfig:
     Env computations become float64; the buffer and network parameters stay float32. Not yet measured on MJX."""
     max_nonfinite: int = 20
     """Halt after this many consecutive non-finite policy updates."""
+    max_minutes: float = 0.0
+    """Wall-clock budget of the training loop (compile included): stop at the first chunk boundary past it and
+    finalize as usual, with the iterations done so far (0 = no budget)."""
     iters_per_chunk: int = 10
     """Iterations fused into one jitted chunk; logging and checkpoints happen between chunks."""
     checkpoint_every: int = 5

@@ -157,14 +157,25 @@ def _train_loop(cfg, algo, state, expert, store, sink, key_eval, wall0) -> dict:
             if int(state.nonfinite_streak) >= t.max_nonfinite:
                 raise RunError(f"halted at iteration {it}: {int(state.nonfinite_streak)} non-finite policy updates in a "
                                f"row (grad_norm={row['grad_norm']}); last good checkpoint: step {store.steps()[-1] if store.steps() else 'none'}")
-            if stop.requested or n_chunks % t.checkpoint_every == 0 or it >= t.iterations:
+            out_of_time = budget_spent(t, time.time() - start, it)
+            if stop.requested or out_of_time or n_chunks % t.checkpoint_every == 0 or it >= t.iterations:
                 store.save(it, state, metrics={"return_mean": row["return_mean"]}, score=row["return_mean"])
             if stop.requested:
                 raise KeyboardInterrupt
+            if out_of_time:
+                break
     finally:
         for s, h in old.items():
             signal.signal(s, h)
     return finalize(cfg, algo, state, sink, key_eval)
+
+
+def budget_spent(t, elapsed_s: float, iteration: int) -> bool:
+    """True when train.max_minutes is set, spent, and iterations remain (the loop then stops and finalizes)."""
+    if t.max_minutes > 0 and elapsed_s > 60.0 * t.max_minutes and iteration < t.iterations:
+        print(f"train.max_minutes ({t.max_minutes}) spent at iteration {iteration}: stopping early", flush=True)
+        return True
+    return False
 
 
 def metrics_row(state, chunk_metrics: dict, returns, wall_s: float, extra: dict) -> dict:

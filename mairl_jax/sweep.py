@@ -499,10 +499,14 @@ def run_point(args: SweepArgs, point: GridPoint) -> dict | None:
                     progress_metrics[name] = float(np.mean([m_rows[name][k][-1] for k in local]))
             if jax.process_index() == 0:
                 progress.update(it, progress_metrics)
-            if store is not None and (stop.requested or n_chunks % t.checkpoint_every == 0 or it >= t.iterations):
+            out_of_time = runner.budget_spent(t, time.time() - start, it)
+            if store is not None and (stop.requested or out_of_time or n_chunks % t.checkpoint_every == 0
+                                      or it >= t.iterations):
                 store.save(it, state, metrics={"return_mean": means[0]}, score=means[0])
             if stop.requested:
                 raise KeyboardInterrupt
+            if out_of_time:
+                break
     finally:
         for s, h in old.items():
             signal.signal(s, h)
@@ -535,7 +539,7 @@ def run_point(args: SweepArgs, point: GridPoint) -> dict | None:
         "format": SWEEP_FORMAT, "env": cfg.env, "algo": cfg.algo, "grid_point": point.name,
         "overrides": dict(point.overrides), "seeds": list(range(args.seeds)), "computed_seeds": program.num_computed,
         "padded_seeds": list(range(args.seeds, program.num_computed)), "devices": program.num_devices,
-        "processes": jax.process_count(), "iterations": t.iterations, "train_wall_s": train_wall,
+        "processes": jax.process_count(), "iterations": _iteration(state), "train_wall_s": train_wall,
         "resumed_from": start_it if restored else None, "halted": {str(k): v for k, v in sorted(halted.items())},
         "missing_seeds": missing, "metrics": aggregate(summaries),
         "state_digests": {str(k): s.get("state_digest") for k, s in sorted(summaries.items())},
