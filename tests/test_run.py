@@ -109,3 +109,13 @@ def test_bad_demonstration_file_is_one_line_exit_2(run_cli, tmp_path):
     assert res.returncode == 2
     lines = [l for l in res.stderr.splitlines() if l.strip()]
     assert len(lines) == 1 and lines[0].startswith("error:") and str(bad) in lines[0], res.stderr
+
+
+def test_wall_clock_budget_stops_early_and_finalizes(run_cli, tmp_path):
+    # A budget of ~0 s ends the loop after the first chunk (20 of 120 iterations) with a full summary.
+    res = run_cli("--env", "gridworld", "--preset", "tiny", "--run-dir", str(tmp_path), "--train.max-minutes", "1e-4")
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "stopping early" in res.stdout
+    s = _summary(tmp_path)
+    assert s["iterations"] == 20 and s["env_steps"] == 20 * 16 * 20, s
+    assert (tmp_path / "checkpoints").exists()
