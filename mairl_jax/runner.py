@@ -129,7 +129,8 @@ def run(cfg: Config) -> dict:
     expert = data.to_transitions(demos)
     algo = Mairl(cfg, env)
     key_init, key_eval = jax.random.split(jax.random.PRNGKey(cfg.seed))
-    state, store, sink, wall0 = resume(cfg, algo.init(key_init, expert))
+    # jit: op-by-op MJX resets of N envs take over a minute on a CPU
+    state, store, sink, wall0 = resume(cfg, jax.jit(algo.init)(key_init, expert))
     summary = _train_loop(cfg, algo, state, expert, store, sink, key_eval, wall0)
     store.close()
     return summary

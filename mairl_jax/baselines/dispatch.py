@@ -104,7 +104,7 @@ def run_loop(cfg: Config, env, demos, harness: Harness) -> dict:
     t = cfg.train
     check_schedule(cfg)
     key_init, key_eval = jax.random.split(jax.random.PRNGKey(cfg.seed))
-    state, store, sink, wall0 = resume(cfg, harness.init(key_init))
+    state, store, sink, wall0 = resume(cfg, jax.jit(harness.init)(key_init))  # op-by-op MJX resets are slow
     eval_fn = jax.jit(lambda s, k: evaluate.episode_returns(env, harness.act_fn(s, False), k, t.eval_episodes))
     progress, start, n_chunks = Progress(t.iterations, int(state.iteration)), time.time(), 0
     try:
