@@ -2,8 +2,8 @@
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-# halfcheetah once its demonstrations are shipped in experiments/experts/; GridWorld (self-contained) until then.
-ENV ?= $(if $(wildcard experiments/experts/halfcheetah.npz),halfcheetah,gridworld)
+# MuJoCo demonstrations are shipped in experiments/experts/; gridworld generates its own.
+ENV ?= halfcheetah
 ALGO ?= mairl
 SEED ?= 0
 SEEDS ?= 5
@@ -27,8 +27,11 @@ test: venv
 	# pytest exit 5 (nothing collected) is a failure here, as is any other non-zero code.
 	JAX_PLATFORMS=cpu $(BIN)/python -m pytest tests $(ARGS)
 
+# brax PPO on MJX with a GPU; on a CPU-only machine PPO on native MuJoCo (same model), recorded through MJX.
 expert: venv
-	$(BIN)/python -m experiments.train_expert --env $(ENV) $(ARGS)
+	if $(BIN)/python -c "import jax, sys; sys.exit(jax.default_backend() != 'gpu')"; then \
+	  $(BIN)/python -m experiments.train_expert --env $(ENV) $(ARGS); \
+	else $(BIN)/python -m experiments.train_expert_cpu --env $(ENV) $(ARGS); fi
 
 sweep: venv
 	$(BIN)/python -m mairl_jax.sweep --env $(ENV) --algo $(ALGO) --seeds $(SEEDS) --run-dir runs/sweep-$(ENV)-$(ALGO) $(ARGS)

@@ -35,8 +35,13 @@ if [ "${1:-bench}" = experts ]; then
   exit 0
 fi
 for f in runs/gpu_experts/*; do [ -f experiments/experts/$(basename $f) ] || cp $f experiments/experts/; done 2>/dev/null
+if [ "${1:-bench}" = quick ]; then  # the throughput bench first, then a short sweep in the time left
+  timeout 150 python3 -m experiments.bench_throughput --env halfcheetah --train.iters-per-chunk 10 --chunks 2 \
+    --out $OUT/bench_halfcheetah.json 2>&1 | grep -v -i warn | tail -2 | tee -a $LOG
+  NOBENCH=--no-bench
+fi
 # Seeds sweep per env + throughput bench -> docs/results/mujoco.json; the run dirs come back as one archive.
 timeout ${RESULTS_TIMEOUT:-560} python3 -m experiments.mujoco_results --envs ${ENVS:-halfcheetah,ant} --seeds ${SEEDS:-5} \
-  --runs-dir /tmp/mujoco --out $OUT/mujoco.json -- ${FLAGS:-} 2>&1 | grep -v -i warn | tee -a $LOG
+  --runs-dir /tmp/mujoco --out $OUT/mujoco.json ${NOBENCH:-} -- ${FLAGS:-} 2>&1 | grep -v -i warn | tee -a $LOG
 tar czf $OUT/mujoco_runs.tgz -C /tmp --exclude checkpoints mujoco
 ls -la $OUT
