@@ -37,14 +37,20 @@ when that torso z leaves [0.2, 1.0]; reset qpos = init_q (brax's, ant: z 0.55 an
 normalised, mj_forward does not). BraxEnv's time limit: truncation at episode_length, auto-reset.
 
 Match with MJX (sim_match, --check-sim; tests/test_train_expert_cpu.py). Same (qpos, qvel), same uniform
-random actions, 4 envs, no resets. MJX float64 (JAX_ENABLE_X64=1) vs native: halfcheetah max |obs diff| 2.0e-6,
-|reward diff| 1.1e-7 over 50 steps (float32 rounding of the native obs); ant with a converged solver on both
-sides (50 iterations) agrees as closely; ant with brax's 1-iteration Newton solve differs by ~4e-5 after 2
-steps and 4e-3 after 10 (MJX's and MuJoCo C's partial solves / line searches differ). MJX float32 (what
-training on MJX and the recording use) vs native: halfcheetah 1.8e-5 after 1 step, 1e-3 after 10, then the
-trajectories separate (O(1) after ~20 steps): the dynamics are chaotic, and a 1e-6 perturbation of qpos
-grows the same way in the native engine alone. The relevant float32 check is one step at a time: from each
-MJX-recorded s_t, native(s_t, a_t) vs the recorded s_{t+1} (meta sim_check_one_step).
+random actions, 4 envs, 50 steps, no resets. MJX in float64 (JAX_ENABLE_X64=1) vs native: halfcheetah max
+|obs diff| 8e-7 .. 2e-6, |reward diff| 6e-8 .. 1e-7 (the float32 cast of the native obs); ant with a converged
+solver on both sides (50 iterations): 5e-7 / 1e-7, 88 terminations, all at the same steps. Ant with brax's
+mjx options (1 Newton iteration, 4 line-search steps): 5e-7 for the first 5 steps, then O(1) apart at a
+contact change (MJX's and MuJoCo C's partial solves differ). That 1-iteration solve is far from converged, so
+the native engine keeps brax's options: with them it tracks float32 MJX for a median 9.5 steps (first error >
+1e-2, 32 envs, smooth random actions) where a converged native solve departs at step 1. MJX float32 (what
+the recording uses) vs native, halfcheetah: 1e-6 .. 2e-5 after 1-2 steps, 5e-4 .. 3e-3 after 3-10, O(1) after
+~30 (two seeds): the dynamics are chaotic, and a 1e-6 perturbation of qpos grows the same way in the native
+engine alone. The
+float32 check that stays meaningful is one step at a time: from each MJX-recorded s_t, native(s_t, a_t) vs
+the recorded s_{t+1} (meta sim_check_one_step; the obs does not carry the solver warmstart, zero natively:
+halfcheetah expert, 50k transitions, max 5.5e-3, mean 3.2e-5; ant, whose 1-iteration solve depends strongly
+on the warmstart: max 14, mean 1.6e-2).
 
 PPO (train_ppo): numpy env, jitted JAX update (one call per iteration: num_epochs x num_minibatches Adam steps
 in a lax.scan). Gaussian policy with state-independent log std, actions clipped to [-1, 1] for the env (the
@@ -56,7 +62,25 @@ grad-norm clip 0.5, lr 3e-4 decayed linearly to 0 over max(steps / num_timesteps
 64 envs x 64-step unrolls (4,096 steps per update), 10 epochs of 8 minibatches. These are CleanRL-style
 settings (discount 0.99, many epochs on small batches) rather than brax's (0.95, huge batches): on 64 envs the
 batch is 80x smaller than brax's, so samples are reused more. `--max-minutes` (default 30, compile included)
-stops at the first update past the budget and keeps the latest parameters.
+stops at the first update past the budget and keeps the latest parameters. ant: the same, entropy cost 0,
+50M steps (the guard stops it first). The run is deterministic while the step fraction drives the lr decay
+(throughput > num_timesteps / (60 max_minutes), 11.1k steps/s for halfcheetah's defaults); below that the
+wall clock does and runs differ.
+
+Measured (this 2-core CPU, another job using ~1 core throughout; --max-minutes 30, 50 demo episodes x 1000):
+  halfcheetah seed 0: 20.0M steps in 1216 s (16.4k env steps/s end to end; sim alone 34k/s; time split sim
+    587 s, policy inference 203 s, updates 380 s). Deterministic native return (16 eps) 5414 at 1.6M steps
+    (2 min), 6115 at 3.4M, ~6700-7200 from 7M on. MJX-recorded expert 6624 +- 2126 (42 episodes 7256-7753,
+    8 flipped onto the back within ~60 steps: 1705-1856), native 6989 +- 1764; random -286 +- 84.
+  halfcheetah seed 1 (the default): 20.0M steps in 1308 s (15.3k steps/s); native 6758 at 2.0M steps, 8312
+    at 5.8M, 9635 at 11.4M, 9912 final. MJX-recorded expert 9722 +- 1095 (49 episodes 7701-10734, 1 flipped
+    at step 470: 3499), native 9778 +- 1404; random -286 +- 84. Recording (compile + 2 x 50 x 1000 MJX
+    steps): 100-130 s.
+  ant seed 1: 20.7M steps in 1801 s (stopped by the guard; 11.5k steps/s). Native deterministic return 1806
+    at 1.4M steps, 2264 at 3.8M, 2971-3260 at 12-14M, 2510 final (16 eps, large spread). MJX-recorded expert
+    2639 +- 1516 (32 of 50 episodes run 1000 steps at 3086-4075; 18 terminate, 12 by jumping above the
+    healthy z 1.0 and 6 by falling below 0.2, 7 of them within 25 steps), native 2565 +- 1373; random
+    -12 +- 17 (all terminate, mean length 28). Recording 39 s.
 """
 from __future__ import annotations
 
@@ -98,16 +122,13 @@ def native_model(env):
     """A copy of the brax env's MuJoCo model (System.mj_model) with the System's solver options applied."""
     import copy
 
-    import mujoco
-
-    m = copy.copy(env.sys.mj_model)
+    m = copy.copy(env.sys.mj_model)  # MjModel's copy is a deep copy
     for f in _OPT_FIELDS:
         v = np.asarray(getattr(env.sys.opt, f))
         cur = getattr(m.opt, f)
         setattr(m.opt, f, type(cur)(v.item()) if np.ndim(cur) == 0 else v)
     if not np.allclose(m.opt.timestep, np.asarray(env.sys.opt.timestep)):
         raise AssertionError("timestep not copied")
-    del mujoco
     return m
 
 
@@ -240,9 +261,11 @@ class PPOConfig:
     seed: int = 0
 
 
+# halfcheetah seed 1: of the two seeds run (30-minute guard, 20M steps each), seed 0 reached 6624 on MJX with 8 of
+# 50 episodes flipped onto the back, seed 1 9722 with 1 (see the module docstring).
 PPO_CONFIGS = {
-    "halfcheetah": PPOConfig(),
-    "ant": PPOConfig(num_timesteps=50_000_000, discounting=0.99, entropy_cost=0.0, seed=1),
+    "halfcheetah": PPOConfig(seed=1),
+    "ant": PPOConfig(num_timesteps=50_000_000, entropy_cost=0.0, seed=1),
 }
 TINY_OVERRIDES = dict(num_timesteps=4096, num_envs=8, unroll_length=16, num_epochs=2, num_minibatches=2,
                       episode_length=64, eval_envs=2, eval_every_s=1e9)

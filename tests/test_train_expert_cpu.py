@@ -9,8 +9,9 @@ qpos grows at the same rate in the native engine alone; the --tiny test checks t
 meaningful, one step at a time over the MJX-recorded transitions.
 
 Ant: brax's mjx ant uses 1 Newton iteration with 4 line-search steps, where MJX's and MuJoCo C's partial solves
-differ (obs error ~1e-4 after 2 steps, then chaotic growth); with a converged solver (50 iterations on both
-sides) they agree to rounding, which is what the slow ant test checks.
+differ (rounding-level agreement for a few steps, then O(1) apart at a contact change); with a converged solver
+(50 iterations on both sides) they agree to rounding over 50 steps with terminations, which is what the slow ant
+test checks.
 """
 from __future__ import annotations
 
