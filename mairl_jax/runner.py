@@ -64,7 +64,7 @@ def reference_returns(cfg: Config, env, demos: data.Demonstrations, key) -> tupl
         return float(np.mean(evaluate.episode_returns(env, act, key, cfg.train.eval_episodes))), rand
     meta = EXPERTS_DIR / f"{cfg.env}_meta.json"
     if meta.exists():
-        m = json.loads(meta.read_text())  # written by experiments/train_expert.py
+        m = json.loads(meta.read_text())  # written by experiments/train_expert{,_cpu}.py
         return float(m["expert_return"]["mean"]), float(m["random_return"]["mean"])
     return float(np.mean(demos.returns())), rand
 
