@@ -251,7 +251,7 @@ def _versions() -> dict:
 def run_one(env_name: str, args, log=print) -> dict:
     from brax.io import model as brax_model
 
-    from envs.brax_envs import BraxEnv, save_html
+    from envs.brax_envs import BraxEnv
 
     t_start = time.perf_counter()
     os.makedirs(args.out_dir, exist_ok=True)
@@ -266,45 +266,55 @@ def run_one(env_name: str, args, log=print) -> dict:
     params_path = os.path.join(args.out_dir, f"{env_name}_ppo_params.pkl")
     brax_model.save_params(params_path, params)
 
+    rec = record_demos(env_name, rec_env, make_policy, params, episodes, args)
+    extra = dict(
+        params_file=os.path.abspath(params_path),
+        ppo=dict(cfg, trained_steps=info["trained_steps"], stopped_early=info["stopped_early"],
+                 max_train_minutes=args.max_train_minutes),
+        eval_curve=info["eval_curve"],
+        wall_s=dict(ppo=round(info["train_wall_s"], 1), record=round(rec["record_wall_s"], 1),
+                    total=round(time.perf_counter() - t_start, 1)),
+    )
+    return write_meta(env_name, episodes, episode_length, args, rec, extra, log)
+
+
+def record_demos(env_name: str, rec_env, make_policy, params, episodes: int, args) -> dict:
+    """Records `episodes` expert (deterministic) and random episodes through rec_env (a BraxEnv), writes the
+    demo npz (args.out or OUT_DIR/<env>.npz) and, unless args.no_html, an html of the first expert episode.
+    Returns {expert_eps, random_eps, npz_path, backend, html_path (None if not written), record_wall_s}."""
+    from envs.brax_envs import save_html
+
     t_rec = time.perf_counter()
     recorder = make_recorder(rec_env, make_policy, episodes)
     key_expert, key_random = jax.random.split(jax.random.PRNGKey(args.seed))
     expert_eps, xs = split_episodes(recorder(params, jnp.asarray(False), key_expert))
     random_eps, _ = split_episodes(recorder(params, jnp.asarray(True), key_random))
     record_wall_s = time.perf_counter() - t_rec
-
     npz_path = args.out if args.out else os.path.join(args.out_dir, f"{env_name}.npz")
     os.makedirs(os.path.dirname(os.path.abspath(npz_path)), exist_ok=True)
     save_demos(npz_path, env_name, expert_eps)
     html_path = os.path.join(args.out_dir, f"{env_name}_expert.html")
     html_ok = (not args.no_html) and save_html(html_path, rec_env, xs)
+    return dict(expert_eps=expert_eps, random_eps=random_eps, npz_path=npz_path, backend=rec_env.backend,
+                html_path=os.path.abspath(html_path) if html_ok else None, record_wall_s=record_wall_s)
 
+
+def write_meta(env_name: str, episodes: int, episode_length: int, args, rec: dict, extra: dict, log=print) -> dict:
+    """Writes OUT_DIR/<env>_meta.json: the keys every expert meta has (returns of the recorded expert and
+    random episodes, files, device, versions) plus `extra` (trainer-specific); logs one summary line."""
+    npz_path = rec["npz_path"]
     meta = dict(
-        env=env_name,
-        backend=args.backend,
-        expert_return=returns_stats(expert_eps),
-        random_return=returns_stats(random_eps),
-        episodes=episodes,
-        episode_length=episode_length,
-        demo_file=os.path.abspath(npz_path),
-        demo_file_bytes=os.path.getsize(npz_path),
-        params_file=os.path.abspath(params_path),
-        html_file=os.path.abspath(html_path) if html_ok else None,
-        ppo=dict(cfg, trained_steps=info["trained_steps"], stopped_early=info["stopped_early"],
-                 max_train_minutes=args.max_train_minutes),
-        eval_curve=info["eval_curve"],
-        wall_s=dict(ppo=round(info["train_wall_s"], 1), record=round(record_wall_s, 1),
-                    total=round(time.perf_counter() - t_start, 1)),
-        device=_device_str(),
-        versions=_versions(),
-        tiny=bool(args.tiny),
-        seed=args.seed,
+        env=env_name, backend=rec["backend"],
+        expert_return=returns_stats(rec["expert_eps"]), random_return=returns_stats(rec["random_eps"]),
+        episodes=episodes, episode_length=episode_length,
+        demo_file=os.path.abspath(npz_path), demo_file_bytes=os.path.getsize(npz_path), html_file=rec["html_path"],
+        device=_device_str(), versions=_versions(), tiny=bool(args.tiny), seed=args.seed,
+        **extra,
     )
-    meta_path = os.path.join(args.out_dir, f"{env_name}_meta.json")
-    with open(meta_path, "w") as f:
+    with open(os.path.join(args.out_dir, f"{env_name}_meta.json"), "w") as f:
         json.dump(meta, f, indent=1)
     er, rr = meta["expert_return"], meta["random_return"]
-    log(f"[{env_name}] expert return {er['mean']:.1f} +- {er['std']:.1f} (len {er['mean_length']:.0f}, "
+    log(f"[{env_name}] MJX-recorded expert return {er['mean']:.1f} +- {er['std']:.1f} (len {er['mean_length']:.0f}, "
         f"{er['terminated']} terminated); random {rr['mean']:.1f} +- {rr['std']:.1f}; "
         f"demos {npz_path} ({meta['demo_file_bytes'] / 1e6:.2f} MB); wall {meta['wall_s']}")
     return meta

@@ -747,9 +747,8 @@ def run_one(env_name: str, args, log=print) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from envs.brax_envs import BraxEnv, save_html
-    from experiments.train_expert import (_device_str, _versions, make_recorder, returns_stats, save_demos,
-                                          split_episodes)
+    from envs.brax_envs import BraxEnv
+    from experiments.train_expert import record_demos, write_meta
 
     t_start = time.perf_counter()
     os.makedirs(args.out_dir, exist_ok=True)
@@ -789,48 +788,24 @@ def run_one(env_name: str, args, log=print) -> dict:
         f"({episodes} eps x {episode_length} steps, {native_eval_s:.1f}s)")
 
     # Record through OUR BraxEnv on MJX with the recorder of experiments.train_expert.
-    t_rec = time.perf_counter()
     rec_env = BraxEnv(env_name, backend="mjx", episode_length=episode_length)
-    recorder = make_recorder(rec_env, make_policy, episodes)
     jparams = jax.tree_util.tree_map(jnp.asarray, pparams)
-    key_expert, key_random = jax.random.split(jax.random.PRNGKey(args.seed))
-    expert_eps, xs = split_episodes(recorder(jparams, jnp.asarray(False), key_expert))
-    random_eps, _ = split_episodes(recorder(jparams, jnp.asarray(True), key_random))
-    record_wall_s = time.perf_counter() - t_rec
-
-    npz_path = args.out if args.out else os.path.join(args.out_dir, f"{env_name}.npz")
-    os.makedirs(os.path.dirname(os.path.abspath(npz_path)), exist_ok=True)
-    save_demos(npz_path, env_name, expert_eps)
-    html_path = os.path.join(args.out_dir, f"{env_name}_expert.html")
-    html_ok = (not args.no_html) and save_html(html_path, rec_env, xs)
-    check = one_step_check(env_name, expert_eps, env=benv)
+    rec = record_demos(env_name, rec_env, make_policy, jparams, episodes, args)
+    check = one_step_check(env_name, rec["expert_eps"], env=benv)
     log(f"[{env_name}] one-step native vs MJX-recorded s_t+1 over {check['transitions']} transitions: "
         f"max abs {check['max_abs']:.2e}, mean abs {check['mean_abs']:.2e} (|obs| <= {check['obs_abs_max']:.1f})")
 
     nat = np.asarray(native_rets)
-    meta = dict(
-        env=env_name,
-        backend="mjx",
-        expert_return=returns_stats(expert_eps),
-        random_return=returns_stats(random_eps),
-        episodes=episodes,
-        episode_length=episode_length,
-        demo_file=os.path.abspath(npz_path),
-        demo_file_bytes=os.path.getsize(npz_path),
+    extra = dict(
         params_file=os.path.abspath(params_path),
         params_format=PARAMS_FORMAT,
-        html_file=os.path.abspath(html_path) if html_ok else None,
         ppo=dict(dataclasses.asdict(cfg), trained_steps=info["trained_steps"],
                  stopped_early=info["stopped_early"], max_train_minutes=args.max_minutes,
                  algorithm="PPO (this script: JAX update, Gaussian policy with clipped actions, obs/reward "
                            "normalisation, GAE, truncation bootstrap)"),
         eval_curve=info["eval_curve"],
         wall_s=dict(ppo=round(info["train_wall_s"], 1), native_eval=round(native_eval_s, 1),
-                    record=round(record_wall_s, 1), total=round(time.perf_counter() - t_start, 1)),
-        device=_device_str(),
-        versions=_versions(),
-        tiny=bool(args.tiny),
-        seed=args.seed,
+                    record=round(rec["record_wall_s"], 1), total=round(time.perf_counter() - t_start, 1)),
         # Specific to this script: where and how the expert was trained.
         trained_on="cpu",
         trainer="experiments.train_expert_cpu",
@@ -844,14 +819,7 @@ def run_one(env_name: str, args, log=print) -> dict:
         native_env_steps_per_s_sim_only=info.get("native_env_steps_per_s_sim_only"),
         cpu_count=os.cpu_count(),
     )
-    meta_path = os.path.join(args.out_dir, f"{env_name}_meta.json")
-    with open(meta_path, "w") as f:
-        json.dump(meta, f, indent=1)
-    er, rr = meta["expert_return"], meta["random_return"]
-    log(f"[{env_name}] MJX-recorded expert return {er['mean']:.1f} +- {er['std']:.1f} (len {er['mean_length']:.0f},"
-        f" {er['terminated']} terminated); random {rr['mean']:.1f} +- {rr['std']:.1f}; native expert "
-        f"{nat.mean():.1f}; demos {npz_path} ({meta['demo_file_bytes'] / 1e6:.2f} MB); wall {meta['wall_s']}")
-    return meta
+    return write_meta(env_name, episodes, episode_length, args, rec, extra, log)
 
 
 def parse_args(argv=None):
