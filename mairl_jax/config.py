@@ -17,9 +17,14 @@ class PolicyConfig:
     """Hidden layers of the policy MLP."""
     lr: float = 3e-4
     """Adam learning rate of the policy."""
-    tanh_squash: bool = True
-    """Continuous envs: squash actions with tanh (log-prob includes the tanh correction)."""
-    init_log_std: float = -0.5
+    updates_per_iter: int = 1
+    """Pathwise policy updates per iteration, each on its own 1/U share of the N envs' segments (N % U == 0)."""
+    action_bound: Literal["clip", "tanh", "none"] = "clip"
+    """Continuous envs: how actions meet the env's [-1, 1] box. `clip`: a = clip(mu + sigma eps) with the
+    censored-Gaussian log-prob (the tail mass at a bound), so expert actions AT the bound get a real probability;
+    `tanh`: tanh-squashed Gaussian (log pi of an expert action at +-1 is about -60 per component);
+    `none`: plain Gaussian, actions beyond the box are passed on (the env clips)."""
+    init_log_std: float = 0.0
     """Initial log standard deviation of the Gaussian policy."""
     min_log_std: float = -5.0
     """Lower clip of the log standard deviation."""
@@ -46,6 +51,10 @@ class DiscConfig:
     The policy always trains against the current D; the average only smooths the equilibrium noise of D."""
     recent_iters: int = 1
     """Policy transitions for D come from the newest this-many iterations of the buffer (0 = all of it)."""
+    grad_penalty: float = 0.0
+    """Weight of the R1 gradient penalty on expert inputs: ||d f / d (s, a, s')||^2 (0 = off)."""
+    input_noise: float = 0.0
+    """Std of Gaussian noise added to D's normalised training inputs, expert and policy alike (0 = off)."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""Host-side sinks: console progress and the JSONL metrics file of a run."""
+"""Host-side sinks: console progress, the JSONL metrics file of a run and its TensorBoard event files."""
 from __future__ import annotations
 
 import json
@@ -9,10 +9,16 @@ from pathlib import Path
 
 
 class JsonlSink:
-    """Append-only metrics.jsonl; on resume, rows past the restored iteration are dropped."""
+    """Append-only metrics.jsonl; on resume, rows past the restored iteration are dropped. With tensorboard_dir,
+    every numeric entry of a row is also written as a TensorBoard scalar at step = the row's iteration."""
 
-    def __init__(self, path: Path, keep_until_iteration: int | None):
+    def __init__(self, path: Path, keep_until_iteration: int | None, tensorboard_dir: Path | None = None):
         self.path = path
+        self.tb = None
+        if tensorboard_dir is not None:
+            from tensorboardX import SummaryWriter  # a resumed run purges the events past its restored step
+            self.tb = SummaryWriter(str(tensorboard_dir), purge_step=(keep_until_iteration or 0) + 1,
+                                    flush_secs=10)
         rows = read_jsonl(path)
         if keep_until_iteration is not None:
             rows = [r for r in rows if r.get("iteration", 0) <= keep_until_iteration]
@@ -26,6 +32,24 @@ class JsonlSink:
         self.rows.append(row)
         with self.path.open("a") as f:
             f.write(json.dumps(row) + "\n")
+        if self.tb is not None:
+            for k, v in row.items():
+                if isinstance(v, (int, float)) and k != "iteration" and math.isfinite(v):
+                    self.tb.add_scalar(_tb_tag(k), v, row["iteration"])
+            self.tb.flush()
+
+    def close(self) -> None:
+        if self.tb is not None:
+            self.tb.close()
+
+
+def _tb_tag(key: str) -> str:
+    """Groups TensorBoard scalars: disc_*, dyn_*/model_*, policy_*/grad_*, the rest under train/."""
+    for prefix, group in (("disc_", "disc"), ("dyn_", "model"), ("model_", "model"), ("policy_", "policy"),
+                          ("grad_", "policy"), ("ppo_", "policy")):
+        if key.startswith(prefix):
+            return f"{group}/{key}"
+    return f"train/{key}"
 
 
 def read_jsonl(path: Path) -> list[dict]:
@@ -41,17 +65,25 @@ def read_jsonl(path: Path) -> list[dict]:
     return rows
 
 
+# Shown in the progress line when a row has them (short names: the line must stay readable).
+PROGRESS_KEYS = {"return_mean": "ret", "reward_pearson": "pearson", "disc_loss": "d_loss", "disc_acc_expert": "d_acc_e",
+                 "disc_acc_policy": "d_acc_p", "r_hat_corr": "r_corr", "policy_entropy": "ent", "model_err_1": "f_err1",
+                 "model_err_k": "f_errk", "grad_norm": "|g|", "ppo_entropy": "ent", "nonfinite": "nonfinite"}
+
+
 class Progress:
-    """One console line per chunk: iteration, iterations/s, ETA and key metrics."""
+    """One console line per chunk: iteration, iterations/s, ETA and the diagnostics of PROGRESS_KEYS."""
 
     def __init__(self, total: int, start: int, stream=sys.stdout):
         self.total, self.start, self.t0, self.stream = total, start, time.time(), stream
 
-    def update(self, iteration: int, metrics: dict) -> None:
+    def update(self, iteration: int, row: dict) -> None:
+        """row: a metrics row (the keys of PROGRESS_KEYS that it has are printed)."""
         done = iteration - self.start
         rate = done / max(time.time() - self.t0, 1e-9)
         eta = (self.total - iteration) / rate if rate > 0 else math.inf
-        shown = " ".join(f"{k}={v:.3g}" for k, v in metrics.items() if isinstance(v, (int, float)))
+        shown = " ".join(f"{name}={row[k]:.3g}" for k, name in PROGRESS_KEYS.items()
+                         if isinstance(row.get(k), (int, float)))
         print(f"[{iteration}/{self.total}] {rate:.2f} it/s ETA {_fmt(eta)} {shown}", file=self.stream, flush=True)
 
 

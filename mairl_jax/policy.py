@@ -1,7 +1,8 @@
 """Policies with reparameterised sampling: a = act(params, obs, eps) for noise eps drawn by `noise`.
 
 Replaying stored noise through `act` reproduces a collected action exactly while giving its pathwise
-derivative. Gaussian (optionally tanh-squashed) for continuous envs; Gumbel-softmax straight-through for
+derivative. Continuous envs: a Gaussian whose samples are clipped to the action box (default; log pi is the
+censored-Gaussian probability, so expert actions at +-1 are likely, not impossible), tanh-squashed, or plain; Gumbel-softmax straight-through for
 discrete ones (the env receives the one-hot argmax; gradients flow through the soft sample).
 """
 from __future__ import annotations
@@ -55,10 +56,14 @@ class Policy:
             return gumbel_straight_through(out, eps, self.cfg.gumbel_tau)
         mu, log_std = self._gaussian(out)
         u = mu + jnp.exp(log_std) * eps
-        logp = jnp.sum(-0.5 * eps**2 - log_std - 0.5 * _LOG_2PI, axis=-1)
-        if not self.cfg.tanh_squash:
-            return u, logp
-        return jnp.tanh(u), logp - jnp.sum(_log_tanh_jacobian(u), axis=-1)
+        bound = self.cfg.action_bound
+        if bound == "tanh":
+            logp = jnp.sum(_normal_logpdf(eps, log_std) - _log_tanh_jacobian(u), axis=-1)
+            return jnp.tanh(u), logp
+        if bound == "clip":
+            a = jnp.clip(u, -1.0, 1.0)
+            return a, jnp.sum(_censored_logp(a, mu, log_std), axis=-1)
+        return u, jnp.sum(_normal_logpdf(eps, log_std), axis=-1)
 
     def log_prob(self, params, obs_n: jax.Array, action: jax.Array) -> jax.Array:
         """log pi(action | obs): obs_n [..., do], action [..., da] (one-hot if discrete) -> [...]."""
@@ -66,18 +71,20 @@ class Policy:
         if self.discrete:
             return jnp.sum(action * jax.nn.log_softmax(out), axis=-1)
         mu, log_std = self._gaussian(out)
-        u = jnp.arctanh(jnp.clip(action, -1 + 1e-6, 1 - 1e-6)) if self.cfg.tanh_squash else action
-        eps = (u - mu) * jnp.exp(-log_std)
-        logp = jnp.sum(-0.5 * eps**2 - log_std - 0.5 * _LOG_2PI, axis=-1)
-        return logp - jnp.sum(_log_tanh_jacobian(u), axis=-1) if self.cfg.tanh_squash else logp
+        bound = self.cfg.action_bound
+        if bound == "clip":
+            return jnp.sum(_censored_logp(action, mu, log_std), axis=-1)
+        u = jnp.arctanh(jnp.clip(action, -1 + 1e-6, 1 - 1e-6)) if bound == "tanh" else action
+        logp = _normal_logpdf((u - mu) * jnp.exp(-log_std), log_std)
+        return jnp.sum(logp - _log_tanh_jacobian(u) if bound == "tanh" else logp, axis=-1)
 
     def mode(self, params, obs_n: jax.Array) -> jax.Array:
-        """Deterministic action [..., da]: the mean (squashed) or the most likely one-hot action."""
+        """Deterministic action [..., da]: the mean (squashed or clipped) or the most likely one-hot action."""
         out = self.net.apply(params, obs_n)
         if self.discrete:
             return jax.nn.one_hot(jnp.argmax(out, -1), self.act_dim)
         mu, _ = self._gaussian(out)
-        return jnp.tanh(mu) if self.cfg.tanh_squash else mu
+        return {"tanh": jnp.tanh, "clip": lambda m: jnp.clip(m, -1.0, 1.0)}.get(self.cfg.action_bound, lambda m: m)(mu)
 
     def logits(self, params, obs_n: jax.Array) -> jax.Array:
         """Discrete only: action logits [..., da]."""
@@ -99,6 +106,22 @@ def gumbel_straight_through(logits: jax.Array, gumbel: jax.Array, tau: float):
     y_hard = jax.nn.one_hot(jnp.argmax(y_soft, -1), logits.shape[-1])
     y = y_soft + jax.lax.stop_gradient(y_hard - y_soft)
     return y, jnp.sum(y * jax.nn.log_softmax(logits), axis=-1)
+
+
+def _normal_logpdf(z: jax.Array, log_std: jax.Array) -> jax.Array:
+    """Per-component log N(mu + sigma z; mu, sigma) [..., da]."""
+    return -0.5 * z**2 - log_std - 0.5 * _LOG_2PI
+
+
+def _censored_logp(a: jax.Array, mu: jax.Array, log_std: jax.Array) -> jax.Array:
+    """Per-component log-prob [..., da] of a = clip(u, -1, 1), u ~ N(mu, sigma): the Gaussian density inside the
+    box, the tail mass P(u >= 1) or P(u <= -1) at a bound (the action the env receives there)."""
+    inv_std = jnp.exp(-log_std)
+    upper = jax.scipy.special.log_ndtr((mu - 1.0) * inv_std)
+    lower = jax.scipy.special.log_ndtr((-1.0 - mu) * inv_std)
+    inside = _normal_logpdf((a - mu) * inv_std, log_std)
+    edge = 1.0 - 1e-6
+    return jnp.where(a >= edge, upper, jnp.where(a <= -edge, lower, inside))
 
 
 def _log_tanh_jacobian(u: jax.Array) -> jax.Array:

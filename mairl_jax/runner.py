@@ -111,7 +111,7 @@ def resume(cfg: Config, fresh_state):
     state = fresh_state if restored is None else restored[1]
     if restored is not None:
         print(f"resumed from iteration {int(state.iteration)} ({run_dir / 'checkpoints'})", flush=True)
-    sink = JsonlSink(run_dir / "metrics.jsonl", int(state.iteration) if restored else None)
+    sink = JsonlSink(run_dir / "metrics.jsonl", int(state.iteration) if restored else None, run_dir / "tensorboard")
     return state, store, sink, (sink.rows[-1]["wall_s"] if sink.rows else 0.0)
 
 
@@ -131,9 +131,11 @@ def run(cfg: Config) -> dict:
     key_init, key_eval = jax.random.split(jax.random.PRNGKey(cfg.seed))
     # jit: op-by-op MJX resets of N envs take over a minute on a CPU
     state, store, sink, wall0 = resume(cfg, jax.jit(algo.init)(key_init, expert))
-    summary = _train_loop(cfg, algo, state, expert, store, sink, key_eval, wall0)
-    store.close()
-    return summary
+    try:
+        return _train_loop(cfg, algo, state, expert, store, sink, key_eval, wall0)
+    finally:
+        store.close()
+        sink.close()
 
 
 def _train_loop(cfg, algo, state, expert, store, sink, key_eval, wall0) -> dict:
@@ -153,8 +155,7 @@ def _train_loop(cfg, algo, state, expert, store, sink, key_eval, wall0) -> dict:
                                                          jax.random.fold_in(key_eval, it), t.eval_episodes, False))
             row = metrics_row(state, m, returns, wall0 + time.time() - start, gridworld_reward_metrics(cfg, algo, state)[0])
             sink.write(row)
-            progress.update(it, {k: row[k] for k in ("return_mean", "reward_pearson", "disc_loss", "dyn_loss", "model_err",
-                                                     "nonfinite") if k in row})
+            progress.update(it, row)
             if int(state.nonfinite_streak) >= t.max_nonfinite:
                 raise RunError(f"halted at iteration {it}: {int(state.nonfinite_streak)} non-finite policy updates in a "
                                f"row (grad_norm={row['grad_norm']}); last good checkpoint: step {store.steps()[-1] if store.steps() else 'none'}")

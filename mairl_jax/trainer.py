@@ -16,10 +16,11 @@ import optax
 
 from envs.base import Env
 from mairl_jax import buffer as rb
+from mairl_jax import diagnostics
 from mairl_jax import normalizer
 from mairl_jax.config import Config
 from mairl_jax.data import sample as sample_expert
-from mairl_jax.discriminator import AirlDiscriminator, bce_loss, logit
+from mairl_jax.discriminator import AirlDiscriminator, bce_loss, disc_metrics, input_grad_penalty, logit, perturb
 from mairl_jax.dynamics import DynamicsModel
 from mairl_jax.optim import guarded_step
 from mairl_jax.policy import Policy
@@ -32,15 +33,22 @@ sg = jax.lax.stop_gradient
 
 def disc_loss(disc_params, disc: AirlDiscriminator, policy: Policy, policy_params, norm, pol: Transitions,
               exp: Transitions):
-    """AIRL BCE on B policy [B] and B expert [B] transitions; log pi of both under the current policy (no grad)."""
+    """AIRL BCE on B policy [B] and B expert [B] transitions; log pi of both under the current policy (no grad),
+    plus disc.cfg.grad_penalty times the R1 penalty of f on the expert inputs."""
+    def f_of(b):
+        return lambda o, a, o2: disc.f(disc_params, o, a, o2, b.term)
+
     def logits(b):
         obs_n, act_n = norm.obs(b.obs), norm.act(b.act)
         logp = sg(policy.log_prob(policy_params, obs_n, b.act))
-        return logit(disc.f(disc_params, obs_n, act_n, norm.obs(b.next_obs), b.term), logp)
+        return logit(f_of(b)(obs_n, act_n, norm.obs(b.next_obs)), logp)
 
     l_exp, l_pol = logits(exp), logits(pol)
     loss = bce_loss(l_exp, l_pol)
-    return loss, {"disc_loss": loss, "disc_acc_expert": jnp.mean(l_exp > 0), "disc_acc_policy": jnp.mean(l_pol < 0)}
+    if disc.cfg.grad_penalty > 0:
+        loss = loss + disc.cfg.grad_penalty * input_grad_penalty(
+            f_of(exp), norm.obs(exp.obs), norm.act(exp.act), norm.obs(exp.next_obs))
+    return loss, disc_metrics(loss, l_exp, l_pol)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,7 +119,7 @@ class Mairl:
                 loss_fn = lambda p: dyn.loss(p, batch, state.norm)
             (_, m), grads = jax.value_and_grad(loss_fn, has_aux=True)(params)
             params, opt, _ = guarded_step(tx, params, opt, grads)
-            return (params, opt), m
+            return (params, opt), {**m, "dyn_grad_norm": optax.global_norm(grads)}
 
         (params, opt), m = jax.lax.scan(one, (state.dyn_params, state.dyn_opt), jax.random.split(key, cfg.updates_per_iter))
         return state.replace(dyn_params=params, dyn_opt=opt), jax.tree.map(jnp.mean, m)
@@ -127,12 +135,13 @@ class Mairl:
 
         def one(carry, k):
             params, opt = carry
-            k_pol, k_exp = jax.random.split(k)
+            k_pol, k_exp, k_noise = jax.random.split(k, 3)
             pol = rb.sample(state.buffer, k_pol, cfg.batch, cfg.recent_iters * self.cfg.train.horizon)
             exp = sample_expert(k_exp, expert, cfg.batch)
+            pol, exp = (perturb(kk, b, state.norm, cfg.input_noise) for kk, b in zip(jax.random.split(k_noise), (pol, exp)))
             (_, m), grads = jax.value_and_grad(self.disc_loss_fn(state, pol, exp), has_aux=True)(params)
             params, opt, _ = guarded_step(tx, params, opt, grads)
-            return (params, opt), m
+            return (params, opt), {**m, "disc_grad_norm": optax.global_norm(grads)}
 
         (params, opt), m = jax.lax.scan(one, (state.disc_params, state.disc_opt), jax.random.split(key, cfg.updates_per_iter))
         ema = optax.incremental_update(params, state.disc_ema, cfg.ema)
@@ -166,6 +175,27 @@ class Mairl:
                               nonfinite_streak=jnp.where(skipped > 0, state.nonfinite_streak + 1, 0))
         return state, {"grad_norm": optax.global_norm(grads), "policy_updated": (active & finite).astype(jnp.float32)}
 
+    def update_policy(self, state: TrainState, rollout: Rollout):
+        """cfg.policy.updates_per_iter pathwise updates (model / imagined modes), each on its own share of the
+        rollout's envs [T, N / U]. Returns (state, metrics averaged over the updates)."""
+        u = self.cfg.policy.updates_per_iter
+        shares = jax.tree.map(lambda x: jnp.swapaxes(x.reshape(x.shape[0], u, -1, *x.shape[2:]), 0, 1), rollout)
+
+        def one(state, share):
+            grads, m_pol = self.policy_grad(state, share)
+            state, m_apply = self.apply_policy_grad(state, grads)
+            return state, {**m_pol, **m_apply}
+
+        state, m = jax.lax.scan(one, state, shares)
+        return state, jax.tree.map(jnp.mean, m)
+
+    def diagnostics(self, state: TrainState, rollout: Rollout) -> dict:
+        """Reward tracking, policy entropy and F's 1-step / k-step errors on this iteration's rollout."""
+        t = self.cfg.train
+        k = t.truncation or min(10, t.horizon)
+        return {**diagnostics.reward_tracking(self.disc, state.disc_params, state.norm, rollout, t.entropy_weight),
+                **diagnostics.model_errors(self.dynamics, state.dyn_params, state.norm, rollout, k)}
+
     def update(self, state: TrainState, expert: Transitions):
         """One training iteration. Returns (state, metrics dict of scalars)."""
         t = self.cfg.train
@@ -185,11 +215,14 @@ class Mairl:
                               env_steps=state.env_steps + n_steps)
         state, m_dyn = self.update_dynamics(state, k_dyn)
         state, m_disc = self.update_disc(state, k_disc, expert)
-        if t.gradient != "sim":
-            grads, m_pol = self.policy_grad(state, rollout)
-        state, m_apply = self.apply_policy_grad(state, grads)
+        m_diag = self.diagnostics(state, rollout)
+        if t.gradient == "sim":
+            state, m_apply = self.apply_policy_grad(state, grads)
+            m_pol = {**m_pol, **m_apply}
+        else:
+            state, m_pol = self.update_policy(state, rollout)
         state = state.replace(iteration=state.iteration + 1)
-        metrics = {**m_dyn, **m_disc, **m_pol, **m_apply, "true_reward": jnp.mean(rollout.reward),
+        metrics = {**m_dyn, **m_disc, **m_pol, **m_diag, "true_reward": jnp.mean(rollout.reward),
                    "nonfinite": state.nonfinite, "nonfinite_streak": state.nonfinite_streak}
         return state, metrics
 

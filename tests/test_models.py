@@ -2,6 +2,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from mairl_jax.config import DiscConfig, DynamicsConfig, PolicyConfig
 from mairl_jax.discriminator import AirlDiscriminator, bce_loss, generator_reward, logit
@@ -69,10 +70,26 @@ def test_gumbel_straight_through_is_one_hot_with_nonzero_gradient():
     assert float(jnp.abs(grad_obs).max()) > 1e-8
 
 
-def test_gaussian_log_prob_matches_sampled_log_prob():
-    policy = Policy(PolicyConfig(hidden=8, tanh_squash=True), 3, discrete=False)
+@pytest.mark.parametrize("bound", ["tanh", "clip", "none"])
+def test_gaussian_log_prob_matches_sampled_log_prob(bound):
+    policy = Policy(PolicyConfig(hidden=8, action_bound=bound), 3, discrete=False)
     p = policy.init(jax.random.PRNGKey(0), 4)
-    obs = jax.random.normal(jax.random.PRNGKey(1), (6, 4))
-    a, lp = policy.act(p, obs, policy.noise(jax.random.PRNGKey(2), (6,)))
+    obs = jax.random.normal(jax.random.PRNGKey(1), (64, 4))
+    a, lp = policy.act(p, obs, 2.0 * policy.noise(jax.random.PRNGKey(2), (64,)))  # wide noise: many at a bound
     np.testing.assert_allclose(policy.log_prob(p, obs, a), lp, rtol=1e-3, atol=1e-3)
-    assert np.all(np.abs(np.asarray(a)) < 1.0)
+    if bound != "none":
+        assert np.all(np.abs(np.asarray(a)) <= 1.0)
+    if bound == "clip":
+        assert np.mean(np.abs(np.asarray(a)) == 1.0) > 0.2
+
+
+def test_censored_gaussian_is_a_distribution_on_the_box():
+    """Density inside (-1, 1) integrates with the two tail masses at the bounds to 1, for any mu, sigma."""
+    policy = Policy(PolicyConfig(hidden=8, action_bound="clip"), 1, discrete=False)
+    p = policy.init(jax.random.PRNGKey(0), 2)
+    obs = jnp.array([[3.0, -2.0]])
+    xs = jnp.linspace(-1 + 1e-5, 1 - 1e-5, 20001)[:, None]
+    dens = jnp.exp(jax.vmap(lambda a: policy.log_prob(p, obs, a[None]))(xs))[:, 0]
+    inside = float(jnp.trapezoid(dens, xs[:, 0]))
+    tails = float((jnp.exp(policy.log_prob(p, obs, jnp.ones((1, 1)))) + jnp.exp(policy.log_prob(p, obs, -jnp.ones((1, 1)))))[0])
+    assert abs(inside + tails - 1.0) < 1e-3, (inside, tails)

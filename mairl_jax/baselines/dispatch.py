@@ -115,11 +115,12 @@ def run_loop(cfg: Config, env, demos, harness: Harness) -> dict:
             returns = np.asarray(eval_fn(state, jax.random.fold_in(key_eval, it)))
             row = metrics_row(state, m, returns, wall0 + time.time() - start, reward_metrics(cfg, env, harness, state)[0])
             sink.write(row)
-            progress.update(it, {k: row[k] for k in harness.curve_keys if k in row})
+            progress.update(it, row)
             if n_chunks % t.checkpoint_every == 0 or it >= t.iterations:
                 store.save(it, state, metrics={"return_mean": row["return_mean"]}, score=row["return_mean"])
     finally:
         store.close()
+        sink.close()
     return finalize(cfg, env, demos, state, harness, sink.rows, key_eval)
 
 

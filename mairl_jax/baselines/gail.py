@@ -28,7 +28,7 @@ from mairl_jax.baselines.dispatch import Harness, bind_data, run_loop, start
 from mairl_jax.baselines.ppo import Ppo, PpoState, ppo_config
 from mairl_jax.config import Config, DiscConfig
 from mairl_jax.data import sample as sample_expert
-from mairl_jax.discriminator import AirlDiscriminator, bce_loss, generator_reward
+from mairl_jax.discriminator import AirlDiscriminator, bce_loss, disc_metrics, generator_reward, input_grad_penalty, perturb
 from mairl_jax.networks import MLP
 from mairl_jax.optim import guarded_step
 from mairl_jax.policy import Policy
@@ -111,10 +111,20 @@ class GailDiscriminator:
 
 def gail_loss(params, disc: GailDiscriminator, norm, pol: Transitions, exp: Transitions):
     """BCE of D on B policy [B] and B expert [B] transitions (expert label 1). Returns (loss, metrics)."""
-    l_exp = disc.logit(params, norm.obs(exp.obs), norm.act(exp.act))
-    l_pol = disc.logit(params, norm.obs(pol.obs), norm.act(pol.act))
+    logit_fn = lambda o, a: disc.logit(params, o, a)
+    l_exp = logit_fn(norm.obs(exp.obs), norm.act(exp.act))
+    l_pol = logit_fn(norm.obs(pol.obs), norm.act(pol.act))
     loss = bce_loss(l_exp, l_pol)
-    return loss, {"disc_loss": loss, "disc_acc_expert": jnp.mean(l_exp > 0), "disc_acc_policy": jnp.mean(l_pol < 0)}
+    if disc.cfg.grad_penalty > 0:
+        loss = loss + disc.cfg.grad_penalty * input_grad_penalty(logit_fn, norm.obs(exp.obs), norm.act(exp.act))
+    return loss, disc_metrics(loss, l_exp, l_pol)
+
+
+def disc_batches(key: jax.Array, rollout: Rollout, expert: Transitions, batch: int, norm, cfg: DiscConfig):
+    """(policy [batch], expert [batch]) transitions for one D step, with cfg.input_noise applied."""
+    k_pol, k_exp, k_np, k_ne = jax.random.split(key, 4)
+    return (perturb(k_np, sample_rollout(k_pol, rollout, batch), norm, cfg.input_noise),
+            perturb(k_ne, sample_expert(k_exp, expert, batch), norm, cfg.input_noise))
 
 
 def sample_rollout(key: jax.Array, rollout: Rollout, n: int) -> Transitions:
@@ -154,9 +164,7 @@ class GailCritic:
         return self.disc.init(key, obs_dim, act_dim)
 
     def loss(self, params, policy_params, norm, rollout, expert, key):
-        k_pol, k_exp = jax.random.split(key)
-        return gail_loss(params, self.disc, norm, sample_rollout(k_pol, rollout, self.batch),
-                         sample_expert(k_exp, expert, self.batch))
+        return gail_loss(params, self.disc, norm, *disc_batches(key, rollout, expert, self.batch, norm, self.disc.cfg))
 
     def reward(self, params, norm, obs, act, next_obs, term, logp):
         return self.disc.reward(params, norm.obs(obs), norm.act(act)) - self.entropy_weight * logp
@@ -177,9 +185,8 @@ class AirlCritic:
         return self.disc.init(key, obs_dim, act_dim)
 
     def loss(self, params, policy_params, norm, rollout, expert, key):
-        k_pol, k_exp = jax.random.split(key)
         return airl_disc_loss(params, self.disc, self.policy, policy_params, norm,
-                              sample_rollout(k_pol, rollout, self.batch), sample_expert(k_exp, expert, self.batch))
+                              *disc_batches(key, rollout, expert, self.batch, norm, self.disc.cfg))
 
     def reward(self, params, norm, obs, act, next_obs, term, logp):
         f = self.disc.f(params, norm.obs(obs), norm.act(act), norm.obs(next_obs), term)

@@ -29,7 +29,7 @@ from mairl_jax.baselines.gail import PRESETS as _GAIL_PRESETS
 from mairl_jax.baselines.gail import adversarial_harness
 from mairl_jax.config import Config, DiscConfig
 from mairl_jax.data import Demonstrations
-from mairl_jax.discriminator import bce_loss, generator_reward
+from mairl_jax.discriminator import bce_loss, disc_metrics, generator_reward
 from mairl_jax.networks import MLP
 from mairl_jax.policy import Policy
 from mairl_jax.runner import RunError
@@ -118,8 +118,7 @@ class GanGclCritic:
         l_pol, log_z = self.segment_logits(params, policy_params, norm, rollout.obs, rollout.act)
         l_exp, _ = self.segment_logits(params, policy_params, norm, e_obs, e_act, log_z)
         loss = bce_loss(l_exp, l_pol)
-        return loss, {"disc_loss": loss, "disc_acc_expert": jnp.mean(l_exp > 0), "disc_acc_policy": jnp.mean(l_pol < 0),
-                      "log_z": log_z}
+        return loss, {**disc_metrics(loss, l_exp, l_pol), "log_z": log_z}
 
     def reward(self, params, norm, obs, act, next_obs, term, logp):
         return generator_reward(self.state_reward(params, norm.obs(obs)), logp, self.entropy_weight)
