@@ -1,18 +1,34 @@
 """Command line: `python -m mairl_jax.cli --env gridworld --algo mairl --reward-input s --seed 0 --run-dir DIR`.
 
 The only module that reads argv. `--preset` and `--env` pick the defaults (paper / tiny / cpu); every other
-field can be overridden (`--train.iterations 100`). `--help` documents every field. Errors are one line,
-exit code 2.
+field can be overridden (`--train.iterations 100`). `--help` documents every field; `--list-envs` prints the
+registered env names. Every value is checked (`validate.check_config`), and the input files it names are read
+(`validate.check_inputs`), BEFORE anything is written; a failed run that wrote no checkpoint leaves the run
+directory as it found it (files it created are removed again), so fixing the flag and rerunning just works.
+
+Errors are one line on stderr. Exit codes (the same for `python -m mairl_jax.sweep`):
+    0    done
+    2    bad input: a config value out of range, bad demonstrations / reward map, a changed config, checkpoints
+    3    the run halted (train.max_nonfinite non-finite policy updates in a row)
+    4    the run directory cannot be created or written (a file is in the way, no permission, disk full, ...)
+    130  interrupted (Ctrl-C / SIGTERM): "checkpoint written" when one was, else "nothing written"
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
+import re
 import sys
+import typing
+from pathlib import Path
 
 import tyro
 
 from mairl_jax.config import Config, preset_config
+
+EXIT_OK, EXIT_BAD_INPUT, EXIT_HALTED, EXIT_IO, EXIT_INTERRUPTED = 0, 2, 3, 4, 130
+PRESETS = typing.get_args(typing.get_type_hints(Config)["preset"])
 
 
 def auto_preset(env: str) -> str:
@@ -31,6 +47,10 @@ def parse(argv: list[str]) -> Config:
     pre.add_argument("--preset", default=None)
     pre.add_argument("--algo", default="mairl")
     known, _ = pre.parse_known_args(argv)
+    if known.preset is not None and known.preset not in PRESETS:
+        # Checked here: preset_config would build the paper defaults with preset='foo', and tyro accepts a
+        # Literal value that equals the default it was given, so `--preset foo` would silently run `paper`.
+        raise ValueError(f"--preset {known.preset}: must be one of {', '.join(PRESETS)}")
     preset = known.preset or auto_preset(known.env)
     from mairl_jax.baselines import dispatch
 
@@ -43,47 +63,197 @@ def parse(argv: list[str]) -> Config:
     return cfg
 
 
-def run_reported(fn, *extra_errors):
+class RunDirGuard:
+    """What a run directory held before a run, to tell what the run wrote and to undo it.
+
+    `wrote_checkpoint()`: a new committed step under some checkpoints/ (the run has state worth keeping).
+    `rollback()`: removes the files and directories that did not exist before (the compilation cache aside),
+    so that a run that failed or was interrupted before its first checkpoint leaves nothing behind.
+    """
+
+    _STEP = re.compile(r"step_\d+$")
+    _KEEP = ".jax_cache"
+
+    def __init__(self, root: str | os.PathLike):
+        self.root = Path(root)
+        self.top_created = None  # the outermost directory the run will have to create
+        p = self.root.absolute()
+        while not p.exists():
+            self.top_created, p = p, p.parent
+        self.before = self._snapshot()
+
+    def _snapshot(self) -> dict[Path, int]:
+        """{relative path: size (-1 for a directory)} of everything under the root."""
+        out = {}
+        if not self.root.is_dir():
+            return out
+        for base, dirs, files in os.walk(self.root):
+            dirs[:] = [d for d in dirs if d != self._KEEP]
+            rel = Path(base).relative_to(self.root)
+            for d in dirs:
+                out[rel / d] = -1
+            for f in files:
+                try:
+                    out[rel / f] = os.stat(Path(base) / f, follow_symlinks=False).st_size
+                except OSError:
+                    pass
+        return out
+
+    def _new(self) -> list[Path]:
+        return [p for p in self._snapshot() if p not in self.before]
+
+    @classmethod
+    def _is_step(cls, rel: Path) -> bool:
+        """rel is (inside) a committed checkpoint step: .../checkpoints/step_<n>[/...]."""
+        parts = rel.parts
+        return any(a == "checkpoints" and cls._STEP.match(b) for a, b in zip(parts, parts[1:]))
+
+    def wrote_checkpoint(self) -> bool:
+        return any(self._is_step(p) for p in self._new())
+
+    def had_checkpoint(self) -> bool:
+        return any(self._is_step(p) for p in self.before)
+
+    def wrote_metrics(self) -> bool:
+        after = self._snapshot()
+        return any(p.name == "metrics.jsonl" and size > max(self.before.get(p, 0), 0) for p, size in after.items())
+
+    def rollback(self) -> None:
+        """Removes what is new since the snapshot (deepest first); never touches what existed before."""
+        import shutil
+
+        for rel in sorted(self._new(), key=lambda p: len(p.parts), reverse=True):
+            path = self.root / rel
+            try:
+                if path.is_dir() and not path.is_symlink():
+                    shutil.rmtree(path)
+                else:
+                    path.unlink()
+            except FileNotFoundError:
+                pass
+        if self.top_created is not None:  # directories the run created above and at the root, if now empty
+            p = self.root.absolute()
+            while True:
+                try:
+                    p.rmdir()
+                except OSError:
+                    break
+                if p == self.top_created:
+                    break
+                p = p.parent
+
+
+def io_message(err: OSError, run_dir=None) -> str:
+    """One line for an OSError: the path (or the run dir) and the reason."""
+    where = err.filename if err.filename is not None else run_dir
+    reason = err.strerror or str(err)
+    if where is None:
+        return f"cannot write: {reason}"
+    return f"cannot write {where}: {reason}" + (f" (run directory {run_dir})" if run_dir and str(run_dir) not in
+                                                 str(where) else "")
+
+
+def run_reported(fn, *extra_errors, run_dir=None):
     """Runs fn() -> result, mapping the project's errors to one stderr line. Returns (result | None, exit code).
 
-    Exit codes: 0 done, 2 bad input (config, demonstrations, checkpoints), 3 the run halted, 130 interrupted.
+    Exit codes: see the module docstring (0 done, 2 bad input, 3 halted, 4 run dir not writable, 130
+    interrupted). With `run_dir`, a failure (2, 4, 130) that wrote no checkpoint removes what the run created
+    in run_dir, and an interrupt says whether a checkpoint was written.
     """
     from mairl_jax.checkpoint import CheckpointError, ConfigMismatchError
     from mairl_jax.data import DemoError
     from mairl_jax.runner import RunError
 
+    guard = RunDirGuard(run_dir) if run_dir is not None else None
     try:
-        return fn(), 0
+        return fn(), EXIT_OK
     except ConfigMismatchError as err:  # the whole diff, not only its first line
         print(f"error: {err}", file=sys.stderr)
-        return None, 2
+        code = EXIT_BAD_INPUT
     except RunError as err:
         print(f"error: {str(err).splitlines()[0]}", file=sys.stderr)
-        return None, 3
+        return None, EXIT_HALTED
     except (DemoError, CheckpointError, ValueError, *extra_errors) as err:
         print(f"error: {str(err).splitlines()[0]}", file=sys.stderr)
-        return None, 2
+        code = EXIT_BAD_INPUT
+    except OSError as err:
+        print(f"error: {io_message(err, run_dir)}", file=sys.stderr)
+        code = EXIT_IO
     except KeyboardInterrupt:
-        print("interrupted: checkpoint written; run the same command to resume", file=sys.stderr)
-        return None, 130
+        code = EXIT_INTERRUPTED
+        if guard is None:
+            print("interrupted: run the same command to resume", file=sys.stderr)
+        elif guard.wrote_checkpoint():
+            print("interrupted: checkpoint written; run the same command to resume", file=sys.stderr)
+        else:
+            started = guard.wrote_metrics()
+            resume = "; the earlier checkpoints are kept (run the same command to resume)" if guard.had_checkpoint() else ""
+            print(f"interrupted {'before the first checkpoint' if started else 'before training started'}; "
+                  f"nothing written{resume}", file=sys.stderr)
+    if guard is not None and not guard.wrote_checkpoint():
+        guard.rollback()
+    return None, code
+
+
+def list_envs() -> list[str]:
+    from envs import registry
+
+    return registry.names()
+
+
+def prepare(argv: list[str]) -> Config:
+    """parse + every check that needs no run directory (raises ValueError / OSError with a one-line message)."""
+    from mairl_jax import validate
+
+    cfg = parse(argv)
+    validate.check_config(cfg)
+    validate.check_run_dir(cfg.run_dir)
+    validate.check_inputs(cfg)
+    return cfg
+
+
+def checked(fn):
+    """(fn(), 0), or (None, exit code) after one stderr line for bad input / an unusable run dir / Ctrl-C."""
+    try:
+        return fn(), EXIT_OK
+    except ValueError as err:
+        print(f"error: {str(err).splitlines()[0]}", file=sys.stderr)
+        return None, EXIT_BAD_INPUT
+    except OSError as err:
+        print(f"error: {io_message(err)}", file=sys.stderr)
+        return None, EXIT_IO
+    except KeyboardInterrupt:
+        print("interrupted before training started; nothing written", file=sys.stderr)
+        return None, EXIT_INTERRUPTED
+
+
+def runner_for(algo: str):
+    """run(cfg) -> summary of an algorithm."""
+    if algo == "mairl":
+        from mairl_jax.runner import run
+
+        return run
+    from mairl_jax.baselines import dispatch
+
+    return dispatch.runner_for(algo)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the process exit code."""
-    from mairl_jax.runner import run
-
-    cfg = parse(sys.argv[1:] if argv is None else argv)
-    if cfg.algo != "mairl":
-        from mairl_jax.baselines import dispatch
-        runner = dispatch.runner_for(cfg.algo)
-    else:
-        runner = run
-    summary, code = run_reported(lambda: runner(cfg))
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if "--list-envs" in argv:
+        print("\n".join(list_envs()))
+        return EXIT_OK
+    prepared, code = checked(lambda: (cfg := prepare(argv), runner_for(cfg.algo)))
+    if code:
+        return code
+    cfg, runner = prepared
+    summary, code = run_reported(lambda: runner(cfg), run_dir=cfg.run_dir)
     if code:
         return code
     keys = ("normalized_return", "return_mean", "reward_pearson", "reward_epic", "wall_s", "state_digest")
     print("summary: " + " ".join(f"{k}={summary[k]}" for k in keys if k in summary), flush=True)
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -17,6 +17,9 @@ Observations are stored per episode with the final s_L included, so that the tru
 available: the AIRL shaping term needs it, and a time-limit truncation must not be mistaken for a terminal state.
 Keys beyond these are ignored (and never read, so they cannot smuggle a pickle in).
 
+`load(..., discrete=True)` (the env takes one-hot actions, `EnvSpec.discrete`) also requires every `act` row to
+be one-hot: exactly one 1 and zeros elsewhere.
+
 `load` validates all of the above and raises `DemoError` with a one-line message of the form
 "<file>: episode <i>, field '<f>': expected <X>, found <Y>" (the episode part only where it applies; the
 field part is left out for problems with the archive as a whole).
@@ -202,7 +205,20 @@ def _check_expected(source: str, demos: Demonstrations, obs_dim, act_dim, env) -
         raise _error(source, "act", f"act_dim {act_dim}", f"act_dim {demos.act_dim}")
 
 
-def _validate(source: str, raw: dict, obs_dim=None, act_dim=None, env=None) -> Demonstrations:
+def _check_one_hot(source: str, act: np.ndarray, ep_len: np.ndarray) -> None:
+    """Discrete envs: raise naming the first episode whose act row is not one-hot (one 1, zeros elsewhere)."""
+    row_ok = ((act == 0) | (act == 1)).all(axis=1) & ((act == 1).sum(axis=1) == 1)
+    if row_ok.all():
+        return
+    row = int(np.flatnonzero(~row_ok)[0])
+    episode = int(np.searchsorted(np.cumsum(ep_len), row, side="right"))
+    within = row - int(_starts(ep_len)[episode])
+    shown = np.array2string(act[row], precision=3, separator=", ", max_line_width=10**6, threshold=12)
+    raise _error(source, "act", f"one-hot rows of length {act.shape[1]} (discrete env)",
+                 f"{shown} at row {row} (row {within} of the episode)", episode)
+
+
+def _validate(source: str, raw: dict, obs_dim=None, act_dim=None, env=None, discrete=False) -> Demonstrations:
     """Check every rule of the format on raw arrays (all KEYS present) and build Demonstrations."""
     env_name = _check_header(source, raw)
     ep_len = _check_ep_len(source, raw["ep_len"])
@@ -220,6 +236,8 @@ def _validate(source: str, raw: dict, obs_dim=None, act_dim=None, env=None) -> D
     _check_finite(source, "obs", demos.obs, ep_len + 1)
     _check_finite(source, "act", demos.act, ep_len)
     _check_finite(source, "rew", demos.rew, ep_len)
+    if discrete:
+        _check_one_hot(source, demos.act, ep_len)
     return demos
 
 
@@ -352,14 +370,15 @@ def _read_npz(source: str) -> dict:
         raise _error(source, None, "a readable .npz archive", f"{type(exc).__name__}: {exc}") from None
 
 
-def load(path, obs_dim: int | None = None, act_dim: int | None = None, env: str | None = None) -> Demonstrations:
+def load(path, obs_dim: int | None = None, act_dim: int | None = None, env: str | None = None,
+         discrete: bool = False) -> Demonstrations:
     """Read and validate a format-1 demonstration file.
 
-    obs_dim / act_dim / env: when given, the file must match them. Returns obs/act/rew as float32, ep_len as
+    obs_dim / act_dim / env: when given, the file must match them. discrete: every act row must be one-hot. Returns obs/act/rew as float32, ep_len as
     int64, terminated as bool. Raises DemoError (one-line message) for any violation of the format.
     """
     source = os.fspath(path)
-    return _validate(source, _read_npz(source), obs_dim=obs_dim, act_dim=act_dim, env=env)
+    return _validate(source, _read_npz(source), obs_dim=obs_dim, act_dim=act_dim, env=env, discrete=discrete)
 
 
 def summary(demos: Demonstrations) -> dict:
@@ -429,7 +448,7 @@ def _expected_for_env(name: str) -> dict:
         spec = registry.make(name).spec
     except Exception as exc:  # unknown name, missing optional dependency, ...: all one line for the user
         raise DemoError(" ".join(f"--env '{name}': {exc}".splitlines())) from None
-    return {"obs_dim": spec.obs_dim, "act_dim": spec.act_dim, "env": name}
+    return {"obs_dim": spec.obs_dim, "act_dim": spec.act_dim, "env": name, "discrete": spec.discrete}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -584,19 +584,32 @@ def sweep(args: SweepArgs) -> list[dict]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point; returns the process exit code (2: bad input, 3: the run stopped, 130: interrupted)."""
+    """Entry point; returns the process exit code (as mairl_jax.cli: 2 bad input, 3 the run stopped, 4 the run
+    directory cannot be written, 130 interrupted)."""
+    from mairl_jax import cli, validate
+
     argv = sys.argv[1:] if argv is None else list(argv)
-    try:
+
+    def checks():
         args = parse_args(argv)
-        grid_points(args.grid)  # bad --grid specs fail before anything starts
+        points = grid_points(args.grid)  # bad --grid specs fail before anything starts
         maybe_initialize_distributed()
+        for point in points:  # every grid point's config and input files, before anything is written
+            cfg = point_config(args, point)
+            validate.check_config(cfg)
+            validate.check_inputs(cfg)
+        validate.check_run_dir(sweep_root(args))
         enable_compile_cache(args)
+        return args
+
+    try:
+        args, code = cli.checked(checks)
     except SweepError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    from mairl_jax.cli import run_reported
-
-    results, code = run_reported(lambda: sweep(args), SweepError)
+    if code:
+        return code
+    results, code = cli.run_reported(lambda: sweep(args), SweepError, run_dir=sweep_root(args))
     if code:
         return code
     for r in results:

@@ -285,3 +285,48 @@ def test_cli_unknown_env_is_one_line_error(tmp_path, demos, capsys):
     assert out.out == ""
     lines = out.err.splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: --env 'no-such-env'")
+
+
+# --- discrete envs: one-hot actions ----------------------------------------------------------------------------
+
+
+def _one_hot_demos(rows: np.ndarray) -> data.Demonstrations:
+    """Two episodes (2 and 3 steps) of 4-d obs with the given act rows [5, 3]."""
+    obs = [np.zeros((3, 4), np.float32), np.ones((4, 4), np.float32)]
+    return data.from_episodes("discrete_toy", [(obs[0], rows[:2], np.zeros(2, np.float32), False),
+                                               (obs[1], rows[2:], np.zeros(3, np.float32), False)])
+
+
+@pytest.mark.parametrize("bad_row, shown", [([0.5, 0.5, 0.0], "0.5"), ([0.0, 0.0, 0.0], "0."),
+                                            ([1.0, 1.0, 0.0], "1."), ([2.0, 0.0, 0.0], "2.")])
+def test_discrete_demos_need_one_hot_actions(tmp_path, bad_row, shown):
+    rows = np.eye(3, dtype=np.float32)[[0, 1, 2, 1, 0]]
+    path = tmp_path / "d.npz"
+    data.save(path, _one_hot_demos(rows))
+    assert data.load(path, act_dim=3, discrete=True).num_steps == 5  # valid one-hot rows pass
+    rows[3] = bad_row  # episode 1, its row 1
+    data.save(path, _one_hot_demos(rows))
+    assert data.load(path).num_steps == 5  # a continuous env takes any finite action
+    with pytest.raises(data.DemoError) as err:
+        data.load(path, act_dim=3, discrete=True)
+    msg = str(err.value)
+    assert "\n" not in msg and msg.startswith(f"{path}: episode 1, field 'act': expected one-hot rows of length 3")
+    assert "row 3 (row 1 of the episode)" in msg and shown in msg
+
+
+def test_cli_inspect_checks_one_hot_for_a_discrete_env(tmp_path, capsys):
+    from envs import gridworld as gw
+
+    env = gw.make_gridworld()
+    episodes = gw.sample_episodes(gw.expert_policy(env), env, 0, 2, 4)
+    good = data.from_episodes("gridworld", episodes)
+    data.save(tmp_path / "good.npz", good)
+    assert data.main(["inspect", str(tmp_path / "good.npz"), "--env", "gridworld"]) == 0
+    act = good.act.copy()
+    act[5] = 0.2  # a soft action: every entry 0.2
+    data.save(tmp_path / "soft.npz", data.Demonstrations("gridworld", good.obs, act, good.rew, good.ep_len,
+                                                         good.terminated))
+    capsys.readouterr()
+    assert data.main(["inspect", str(tmp_path / "soft.npz"), "--env", "gridworld"]) == 2
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 1 and "episode 1, field 'act': expected one-hot rows of length 5" in lines[0]

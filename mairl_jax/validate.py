@@ -1,0 +1,294 @@
+"""Input validation before anything is written: `check_config`, `check_inputs`, `check_run_dir`.
+
+`check_config(cfg)` refuses every value outside its field's range with ONE line naming the flag, the value
+and what is allowed, e.g. "--train.num-envs -4: must be an integer >= 1". The ranges are a table, `FIELDS`
+(dotted field path -> (predicate, allowed-range text)): a new numeric field of config.py is one line there,
+and tests/test_bad_input.py fails for a numeric field without an entry. `Literal` fields are checked against
+their choices without an entry (tyro checks them too, except for a default taken from `--preset`).
+Rules that tie several fields together are `CROSS_RULES` (functions cfg -> message or None).
+
+`check_inputs(cfg)` reads the input files a config names (--reward-map, --demos) the way the run will, so
+that a bad file is refused before the run directory is touched. `check_run_dir(path)` raises an OSError
+(with .filename) when the run directory cannot be created or written; the CLI maps it to its own exit code.
+"""
+from __future__ import annotations
+
+import dataclasses
+import errno
+import inspect
+import math
+import os
+import typing
+from pathlib import Path
+from typing import Any, Callable, Optional
+
+from mairl_jax.config import Config
+
+Predicate = Callable[[Any], bool]
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _integer(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def int_at_least(lo: int) -> tuple[Predicate, str]:
+    return (lambda v: _integer(v) and v >= lo), f"an integer >= {lo}"
+
+
+def int_between(lo: int, hi: int) -> tuple[Predicate, str]:
+    return (lambda v: _integer(v) and lo <= v <= hi), f"an integer in [{lo}, {hi}]"
+
+
+def positive() -> tuple[Predicate, str]:
+    return (lambda v: _number(v) and v > 0), "a finite number > 0"
+
+
+def non_negative(note: str = "") -> tuple[Predicate, str]:
+    return (lambda v: _number(v) and v >= 0), "a finite number >= 0" + note
+
+
+def finite() -> tuple[Predicate, str]:
+    return _number, "a finite number"
+
+
+def unit_interval() -> tuple[Predicate, str]:
+    return (lambda v: _number(v) and 0 < v <= 1), "a number in (0, 1]"
+
+
+def one_of(choices: Callable[[], list[str]] | tuple[str, ...]) -> tuple[Predicate, str]:
+    """A string among `choices` (a tuple, or a function giving them: evaluated only when the check runs)."""
+    get = choices if callable(choices) else (lambda: list(choices))
+
+    class _OneOf:  # the allowed text is computed lazily too (the env list imports the env modules)
+        def __str__(self):
+            return "one of " + ", ".join(get())
+
+    return (lambda v: v in get()), _OneOf()
+
+
+def _env_names() -> list[str]:
+    from envs import registry
+
+    return registry.names()
+
+
+SEED_MAX = 2**32 - 1  # jax.random.PRNGKey keeps 32 bits: 2**32 would silently be seed 0 again
+
+# Every numeric field (and the free-form strings with a known set of values). One line per field.
+FIELDS: dict[str, tuple[Predicate, Any]] = {
+    "env": one_of(_env_names),
+    "seed": int_between(0, SEED_MAX),
+    "demo_episodes": int_at_least(1),
+    "demo_steps": int_at_least(1),
+    "demo_seed": int_between(0, SEED_MAX),
+    "backend": one_of(("mjx", "generalized", "positional", "spring")),
+    "policy.hidden": int_at_least(1),
+    "policy.updates_per_iter": int_at_least(1),
+    "policy.depth": int_at_least(0),
+    "policy.lr": positive(),
+    "policy.init_log_std": finite(),
+    "policy.min_log_std": finite(),
+    "policy.max_log_std": finite(),
+    "policy.gumbel_tau": positive(),
+    "disc.hidden": int_at_least(1),
+    "disc.depth": int_at_least(0),
+    "disc.lr": positive(),
+    "disc.updates_per_iter": int_at_least(1),
+    "disc.batch": int_at_least(1),
+    "disc.ema": unit_interval(),
+    "disc.recent_iters": int_at_least(0),
+    "disc.grad_penalty": non_negative(" (0 = off)"),
+    "disc.input_noise": non_negative(" (0 = off)"),
+    "dynamics.d_model": int_at_least(1),
+    "dynamics.heads": int_at_least(1),
+    "dynamics.hidden": int_at_least(1),
+    "dynamics.lr": positive(),
+    "dynamics.updates_per_iter": int_at_least(1),
+    "dynamics.batch": int_at_least(1),
+    "dynamics.seq_len": int_at_least(1),
+    "train.num_envs": int_at_least(1),
+    "train.horizon": int_at_least(1),
+    "train.iterations": int_at_least(1),
+    "train.warmup_iters": int_at_least(0),
+    "train.gamma": unit_interval(),
+    "train.entropy_weight": non_negative(),
+    "train.truncation": int_at_least(0),
+    "train.gate": non_negative(" (0 = off)"),
+    "train.imagined_horizon": int_at_least(1),
+    "train.grad_clip": positive(),
+    "train.buffer_size": int_at_least(1),
+    "train.max_nonfinite": int_at_least(1),
+    "train.max_minutes": non_negative(" (0 = no budget)"),
+    "train.iters_per_chunk": int_at_least(1),
+    "train.checkpoint_every": int_at_least(1),
+    "train.eval_episodes": int_at_least(1),
+    "train.keep_checkpoints": int_at_least(1),
+    "train.fault_nan_grad_from": int_at_least(-1),
+}
+
+
+def flag(path: str) -> str:
+    """The command-line flag of a dotted field path (tyro spells underscores as hyphens)."""
+    return "--" + path.replace("_", "-")
+
+
+def env_takes(env: str, option: str) -> bool:
+    """True if the registered factory of `env` names `option` as a parameter (e.g. 'reward_map').
+
+    A factory taking only **kwargs (the brax envs) takes no optional input of its own.
+    """
+    from envs import registry
+
+    registry.names()  # loads the built-in envs
+    factory = registry._FACTORIES.get(env)  # noqa: SLF001  (no public accessor; see docs of this module)
+    if factory is None:
+        return False
+    try:
+        params = inspect.signature(factory).parameters
+    except (TypeError, ValueError):
+        return False
+    return option in params and params[option].kind is not inspect.Parameter.VAR_KEYWORD
+
+
+def _reward_map_rule(cfg: Config) -> Optional[str]:
+    if cfg.reward_map is None or env_takes(cfg.env, "reward_map"):
+        return None
+    takers = [n for n in _env_names() if env_takes(n, "reward_map")]
+    return f"--reward-map {cfg.reward_map}: this env ({cfg.env}) has no reward map (envs that take one: {', '.join(takers)})"
+
+
+def _schedule_rule(cfg: Config) -> Optional[str]:
+    t = cfg.train
+    if t.iterations % t.iters_per_chunk:
+        return (f"--train.iterations {t.iterations}: must be a positive multiple of --train.iters-per-chunk "
+                f"({t.iters_per_chunk})")
+    return None
+
+
+def _buffer_rule(cfg: Config) -> Optional[str]:
+    t = cfg.train
+    if t.buffer_size < t.num_envs:
+        return f"--train.buffer-size {t.buffer_size}: must be >= --train.num-envs ({t.num_envs})"
+    return None
+
+
+def _policy_shares_rule(cfg: Config) -> Optional[str]:
+    u, n = cfg.policy.updates_per_iter, cfg.train.num_envs
+    if n % u:
+        return f"--policy.updates-per-iter {u}: must divide --train.num-envs ({n}); each update takes N / U envs"
+    return None
+
+
+def _log_std_rule(cfg: Config) -> Optional[str]:
+    p = cfg.policy
+    if p.min_log_std > p.max_log_std:
+        return f"--policy.min-log-std {p.min_log_std}: must be <= --policy.max-log-std ({p.max_log_std})"
+    return None
+
+
+def _heads_rule(cfg: Config) -> Optional[str]:
+    d = cfg.dynamics
+    if d.kind == "attention" and d.d_model % d.heads:
+        return f"--dynamics.heads {d.heads}: must divide --dynamics.d-model ({d.d_model})"
+    return None
+
+
+CROSS_RULES: list[Callable[[Config], Optional[str]]] = [
+    _schedule_rule, _buffer_rule, _policy_shares_rule, _log_std_rule, _heads_rule, _reward_map_rule,
+]
+
+
+def leaf_fields(cls=Config, prefix: str = "") -> list[tuple[str, Any]]:
+    """[(dotted path, type)] of every non-section field of a config dataclass, in declaration order."""
+    hints = typing.get_type_hints(cls)
+    out = []
+    for f in dataclasses.fields(cls):
+        t = hints[f.name]
+        if dataclasses.is_dataclass(t):
+            out.extend(leaf_fields(t, f"{prefix}{f.name}."))
+        else:
+            out.append((f"{prefix}{f.name}", t))
+    return out
+
+
+def get(cfg: Config, path: str) -> Any:
+    """The value at a dotted path."""
+    node = cfg
+    for part in path.split("."):
+        node = getattr(node, part)
+    return node
+
+
+def _literal_choices(t) -> Optional[tuple]:
+    if typing.get_origin(t) is typing.Literal:
+        return typing.get_args(t)
+    return None
+
+
+def _show(v: Any) -> str:
+    return v if isinstance(v, str) else repr(v)
+
+
+def check_config(cfg: Config) -> None:
+    """Raises ValueError (one line: flag, value, allowed range) for the first field out of range."""
+    for path, t in leaf_fields():
+        value = get(cfg, path)
+        choices = _literal_choices(t)
+        if path in FIELDS:
+            ok, allowed = FIELDS[path]
+        elif choices is not None:
+            ok, allowed = (lambda v, c=choices: v in c), "one of " + ", ".join(map(str, choices))
+        else:
+            continue
+        if not ok(value):
+            raise ValueError(f"{flag(path)} {_show(value)}: must be {allowed}")
+    for rule in CROSS_RULES:
+        message = rule(cfg)
+        if message:
+            raise ValueError(message)
+
+
+def check_inputs(cfg: Config) -> None:
+    """Reads the input files a config names (--reward-map, --demos) as the run will; one-line ValueError.
+
+    Builds the env only when there is a file to check (a MuJoCo env takes a few seconds to build).
+    """
+    if cfg.reward_map is None and cfg.demos is None:
+        return
+    from mairl_jax import data
+    from mairl_jax.runner import make_env
+
+    try:
+        env = make_env(cfg)  # reads and checks the reward map
+    except ValueError:
+        raise
+    except Exception as err:  # e.g. EOFError from np.load of an empty .npy, which load_reward_map lets through
+        what = f"--reward-map {cfg.reward_map}" if cfg.reward_map is not None else f"--env {cfg.env}"
+        raise ValueError(" ".join(f"{what}: cannot be read ({type(err).__name__}: {err})".split())) from None
+    if cfg.demos is not None:
+        spec = env.spec
+        data.load(cfg.demos, obs_dim=spec.obs_dim, act_dim=spec.act_dim, env=cfg.env, discrete=spec.discrete)
+
+
+def check_run_dir(path: str | os.PathLike) -> None:
+    """Raises an OSError naming the path if `path` cannot be a writable run directory (nothing is created).
+
+    The path must be a directory or not exist yet; its nearest existing ancestor must be a writable directory.
+    """
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise NotADirectoryError(errno.ENOTDIR, "it is a file, not a directory (--run-dir)", str(p))
+    probe = p
+    while not probe.exists():
+        if probe.is_symlink():  # a dangling symlink: mkdir would fail on it
+            raise FileExistsError(errno.EEXIST, "is a dangling symbolic link", str(probe))
+        probe = probe.parent
+    if not probe.is_dir():
+        raise NotADirectoryError(errno.ENOTDIR, f"{probe} is not a directory", str(p))
+    if not os.access(probe, os.W_OK | os.X_OK):
+        what = "not writable" if probe == p else f"cannot be created: {probe} is not writable"
+        raise PermissionError(errno.EACCES, what, str(p))
