@@ -106,8 +106,22 @@ class PointMass:
         out = StepOut(next_obs=_obs(nxt), reward=reward, term=jnp.float32(0.0), trunc=trunc)
         return new_state, out
 
+    # The built-in expert (a capability the harness looks for: demos are generated, not shipped).
+    def generate_demos(self, seed: int, episodes: int) -> data.Demonstrations:
+        """`episodes` expert episodes, deterministic given seed (see expert_demos)."""
+        return expert_demos(self, seed, episodes)
 
-register("pointmass", PointMass)
+    def expert_act_fn(self):
+        """The expert's act_fn(obs [E, 6], key) -> action [E, 2] for evaluate.episode_returns."""
+        return expert_act_fn()
+
+
+def _make(episode_length: int = 50, backend: str | None = None, differentiable: bool = True) -> PointMass:
+    """Registry factory: pure JAX, so always differentiable and `backend` (a physics engine choice) is moot."""
+    return PointMass(episode_length)
+
+
+register("pointmass", _make)
 
 
 def expert_action(obs: jax.Array, kp: float = KP, kd: float = KD) -> jax.Array:

@@ -29,6 +29,8 @@ def _load_builtin() -> None:
     # Imported lazily so that GridWorld users never import brax/mujoco.
     if "gridworld" not in _FACTORIES:
         from envs import gridworld  # noqa: F401  (registers itself)
+    if "pointmass" not in _FACTORIES:
+        from envs import pointmass  # noqa: F401
     if "halfcheetah" not in _FACTORIES:
         try:
             from envs import brax_envs  # noqa: F401

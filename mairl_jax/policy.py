@@ -40,9 +40,17 @@ class Policy:
     def net(self) -> _PolicyNet:
         return _PolicyNet(self.cfg, self.act_dim if self.discrete else 2 * self.act_dim)
 
-    def init(self, key: jax.Array, obs_dim: int):
-        """Parameters for obs of length obs_dim."""
-        return self.net.init(key, jnp.zeros((obs_dim,)))
+    def init(self, key: jax.Array, obs_dim: int, norm=None):
+        """Parameters for obs of length obs_dim. Continuous with the expert normaliser `norm`: the initial policy
+        is the expert's action marginal (mean act_mean clipped into the box, std act_std * exp(init_log_std)),
+        so that expert actions and the policy's own samples start equally likely (the AIRL logit uses log pi)."""
+        params = self.net.init(key, jnp.zeros((obs_dim,)))
+        if self.discrete or norm is None:
+            return params
+        last = max((k for k in params["params"]["MLP_0"] if k.startswith("Dense_")), key=lambda k: int(k[6:]))
+        bias = jnp.concatenate([jnp.clip(norm.act_mean, -0.9, 0.9), jnp.log(norm.act_std)])
+        return jax.tree_util.tree_map_with_path(
+            lambda path, x: bias if "MLP_0" in str(path) and last in str(path) and "bias" in str(path) else x, params)
 
     def noise(self, key: jax.Array, batch_shape: tuple) -> jax.Array:
         """eps [*batch_shape, act_dim]: standard normal (continuous) or standard Gumbel (discrete)."""

@@ -44,11 +44,13 @@ def expert_demos(cfg: Config, env) -> data.Demonstrations:
         episodes = gw.sample_episodes(gw.expert_policy(env, cfg.train.gamma), env, cfg.demo_seed,
                                       cfg.demo_episodes, cfg.demo_steps)
         return data.from_episodes("gridworld", episodes)
+    if cfg.demos is None and hasattr(env, "generate_demos"):  # envs with a built-in expert generate their demos
+        return env.generate_demos(cfg.demo_seed, cfg.demo_episodes)
     path = cfg.demos or EXPERTS_DIR / f"{cfg.env}.npz"
     if cfg.demos is None and not path.exists():
         raise ValueError(f"no demonstrations for {cfg.env} at {path}: run `make expert ENV={cfg.env}` "
                          "(GPU recommended) or pass --demos FILE")
-    demos = data.load(path, obs_dim=spec.obs_dim, act_dim=spec.act_dim, env=cfg.env)
+    demos = data.load(path, obs_dim=spec.obs_dim, act_dim=spec.act_dim, env=cfg.env, discrete=spec.discrete)
     if demos.num_episodes > cfg.demo_episodes:
         demos = data.from_episodes(demos.env, [(*demos.episode(i), bool(demos.terminated[i]))
                                                for i in range(cfg.demo_episodes)])
@@ -62,6 +64,8 @@ def reference_returns(cfg: Config, env, demos: data.Demonstrations, key) -> tupl
         from envs import gridworld as gw
         act = evaluate.tabular_act_fn(gw.expert_policy(env, cfg.train.gamma))
         return float(np.mean(evaluate.episode_returns(env, act, key, cfg.train.eval_episodes))), rand
+    if hasattr(env, "expert_act_fn"):
+        return float(np.mean(evaluate.episode_returns(env, env.expert_act_fn(), key, cfg.train.eval_episodes))), rand
     meta = EXPERTS_DIR / f"{cfg.env}_meta.json"
     if meta.exists():
         m = json.loads(meta.read_text())  # written by experiments/train_expert{,_cpu}.py

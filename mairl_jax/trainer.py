@@ -90,7 +90,7 @@ class Mairl:
         key, k_pol, k_disc, k_dyn, k_env = jax.random.split(key, 5)
         norm = normalizer.fit(expert.obs, expert.act, expert.next_obs, enabled=not s.discrete)
         tx_pol, tx_disc, tx_dyn = self.optimizers()
-        pol_p = self.policy.init(k_pol, s.obs_dim)
+        pol_p = self.policy.init(k_pol, s.obs_dim, norm)
         disc_p = self.disc.init(k_disc, s.obs_dim, s.act_dim)
         dyn_p = self.dynamics.init(k_dyn)
         zero = jnp.int32(0)

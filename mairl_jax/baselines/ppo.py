@@ -160,7 +160,7 @@ class Ppo:
         """Fresh state from a PRNG key (norm: the expert normaliser, identity for one-hot envs)."""
         k_pol, k_val, k_env, key = jax.random.split(key, 4)
         obs_dim = self.env.spec.obs_dim
-        pol = self.policy.init(k_pol, obs_dim)
+        pol = self.policy.init(k_pol, obs_dim, norm)
         val = self.value_net.init(k_val, jnp.zeros((obs_dim,)))
         env_state = jax.vmap(self.env.reset)(jax.random.split(k_env, self.cfg.num_envs))
         zero = jnp.int32(0)
