@@ -183,13 +183,18 @@ def preset_config(env: str, preset: str, **top) -> Config:
     # batches on a CPU. Not in the paper: 10-step gradient segments (the authors' code), K_F = 10 model updates
     # per iteration (one is far too few for useful Jacobians), and 50-iteration chunks because each learning-curve
     # evaluation is 1000 sequential env steps, as long as ten iterations of collection.
+    # Measured on pointmass (docs/DESIGN.md, experiments/ablate.py): alpha = 1 (AIRL's optimum; the paper's 0.1
+    # let the policy collapse onto D's errors) and 4 pathwise updates per iteration at lr 1e-3.
     train = TrainConfig(num_envs=256, horizon=100, iterations=1000, warmup_iters=10, gamma=0.99, truncation=10,
-                        buffer_size=1_000_000, eval_episodes=100, iters_per_chunk=50, checkpoint_every=2)
+                        buffer_size=1_000_000, eval_episodes=100, iters_per_chunk=50, checkpoint_every=2,
+                        entropy_weight=1.0)
     cfg = Config(env=env, preset=preset, train=train, demo_episodes=50, demo_steps=1000,
+                 policy=PolicyConfig(lr=1e-3, updates_per_iter=4),
                  dynamics=DynamicsConfig(lr=3e-4, updates_per_iter=10), disc=DiscConfig(updates_per_iter=2), **top)
-    if preset == "cpu":
+    if preset == "cpu":  # K_F = 5: same returns as 10 on pointmass, a third less time per iteration
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(
-            train, num_envs=16, horizon=50, iterations=200, buffer_size=200_000, eval_episodes=4, iters_per_chunk=2))
+            train, num_envs=16, horizon=50, iterations=200, buffer_size=200_000, eval_episodes=4, iters_per_chunk=2),
+            dynamics=dataclasses.replace(cfg.dynamics, updates_per_iter=5))
     if preset == "tiny":
         cfg = dataclasses.replace(
             cfg,
