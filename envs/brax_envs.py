@@ -1,4 +1,6 @@
-"""Brax/MJX continuous-control envs (halfcheetah, ant) behind the project's functional Env interface.
+"""Brax/MJX continuous-control envs (halfcheetah, ant, hopper, walker2d, humanoid, ...: SUPPORTED) behind the
+project's functional Env interface. `registry.make(name, backend='native')` gives the same env on MuJoCo's C
+engine instead (envs/native_mujoco.py, ~10-30x faster on a CPU, no gradients).
 
 `BraxEnv(name, backend='mjx', episode_length=1000, differentiable=False, reset_mode='auto', **env_kwargs)`
 steps the RAW brax env (no EpisodeWrapper / AutoResetWrapper) and does its own time limit and auto-reset:
@@ -58,12 +60,18 @@ import numpy as np
 from envs.base import EnvSpec, EnvState, StepOut
 from envs.registry import register
 
-SUPPORTED = ("halfcheetah", "ant")
+# brax's locomotion / control envs that build and step on mjx (brax 0.14; swimmer has no mjx backend). The
+# shipped demonstrations and the tuned presets exist for halfcheetah and ant only.
+SUPPORTED = ("halfcheetah", "ant", "hopper", "walker2d", "humanoid", "humanoidstandup", "reacher",
+             "inverted_pendulum", "inverted_double_pendulum", "pusher")
 BACKENDS = ("mjx", "generalized", "positional", "spring")
+# What the registered factories take: BACKENDS (BraxEnv) plus 'native' (envs.native_mujoco.NativeEnv: the same
+# brax env on MuJoCo's C engine through jax.pure_callback; no gradients).
+FACTORY_BACKENDS = BACKENDS + ("native",)
 
 
 class BraxEnv:
-    """One brax env (halfcheetah | ant) implementing envs.base.Env; vmap it for N envs."""
+    """One brax env (any of SUPPORTED) implementing envs.base.Env; vmap it for N envs."""
 
     def __init__(
         self,
@@ -255,8 +263,20 @@ def save_html(path: str, env: BraxEnv, states) -> bool:
     return True
 
 
-register("halfcheetah", lambda **kw: BraxEnv("halfcheetah", **kw))
-register("ant", lambda **kw: BraxEnv("ant", **kw))
+def make(name: str, backend: str = "mjx", **kw):
+    """The registered factory of every SUPPORTED name: BraxEnv(name, backend, **kw), or for backend='native'
+    envs.native_mujoco.NativeEnv(name, **kw) (episode_length, sim_threads, brax env kwargs; differentiable=True
+    is refused there: the 'sim' gradient mode needs MJX)."""
+    if backend == "native":
+        from envs.native_mujoco import NativeEnv
+
+        kw.pop("reset_mode", None)  # BraxEnv's reset cost option; the native env's resets are cheap anyway
+        return NativeEnv(name, **kw)
+    return BraxEnv(name, backend=backend, **kw)
+
+
+for _name in SUPPORTED:
+    register(_name, lambda _name=_name, **kw: make(_name, **kw))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -309,6 +329,6 @@ def benchmark(name: str, n_envs: int = 8, steps: int = 200, rounds: int = 10) ->
 if __name__ == "__main__":
     import sys as _sys
 
-    for env_name in _sys.argv[1:] or SUPPORTED:
+    for env_name in _sys.argv[1:] or ("halfcheetah", "ant"):
         for row in benchmark(env_name):
             print(row, flush=True)

@@ -59,7 +59,7 @@ def test_registry_and_specs():
     assert (a.name, a.obs_dim, a.act_dim, a.episode_length, a.differentiable) == ("ant", 27, 8, 1000, True)
     assert {"halfcheetah", "ant"} <= set(registry.names())
     with pytest.raises(ValueError):
-        BraxEnv("humanoid")
+        BraxEnv("swimmer")  # no mjx backend in brax
     with pytest.raises(ValueError):
         BraxEnv("ant", backend="generalized", reset_mode="cheap")
     assert BraxEnv("ant", backend="generalized").reset_mode == "full"
