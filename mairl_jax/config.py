@@ -55,6 +55,8 @@ class DiscConfig:
     """Weight of the R1 gradient penalty on expert inputs: ||d f / d (s, a, s')||^2 (0 = off)."""
     input_noise: float = 0.0
     """Std of Gaussian noise added to D's normalised training inputs, expert and policy alike (0 = off)."""
+    gail_reward: Literal["softplus", "logit"] = "softplus"
+    """GAIL / MGAIL generator reward: -log(1 - D) = softplus(l) (GAIL's), or the logit l = log D - log(1 - D)."""
 
 
 @dataclasses.dataclass(frozen=True)

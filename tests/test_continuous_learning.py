@@ -4,9 +4,8 @@ Each algorithm trains once on the pure-JAX pointmass (envs/pointmass.py: a PD ex
 +-1 on ~20% of the components, like the shipped HalfCheetah expert) with the `cpu` preset — the defaults a user
 gets, no per-test tuning — and must reach its normalized return within the time budget of the issue (training
 loop incl. compile <= 90 s on the 2-core CI machine). The thresholds are on the MEAN-ACTION policy, the
-counterpart of the deterministic expert; the stochastic policy must clear a lower floor. GAIL does not learn
-here yet (docs/RESULTS.md: its saturating reward softplus(l) gives PPO no signal); its test is a strict xfail, so
-it starts failing the day GAIL learns and the marker must go.
+counterpart of the deterministic expert; the stochastic policy must clear a lower floor. 300 iterations
+(240k env steps) is the test's budget choice; everything else is the preset.
 """
 import json
 
@@ -27,13 +26,12 @@ def _train(tmp_path, name: str) -> dict:
     flags = CASES[name][0]
     run_dir = tmp_path / name
     argv = ["--env", "pointmass", "--preset", "cpu", *flags, "--seed", "0", "--run-dir", str(run_dir),
-            "--train.eval-episodes", "200", "--train.iters-per-chunk", "50"]
+            "--train.eval-episodes", "200", "--train.iters-per-chunk", "50", "--train.iterations", "300"]
     assert cli.main(argv) == 0
     return json.loads((run_dir / "summary.json").read_text())
 
 
-@pytest.mark.parametrize("name", [n if n != "gail" else pytest.param(n, marks=pytest.mark.xfail(
-    strict=True, reason="GAIL does not learn on continuous control yet (docs/RESULTS.md)")) for n in CASES])
+@pytest.mark.parametrize("name", list(CASES))
 def test_learns_pointmass_within_budget(tmp_path, name):
     _, threshold, floor = CASES[name]
     s = _train(tmp_path, name)

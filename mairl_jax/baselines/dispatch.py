@@ -5,7 +5,7 @@ config.json, metrics.jsonl, checkpoints/, demos.npz (GridWorld), learning_curve.
 GridWorld reward_heatmaps.png plus reward_pearson / reward_epic where the method learns a reward.
 
 Presets: the CLI builds a Config from `config.preset_config` (MAIRL's defaults). A baseline replaces the
-fields it tunes (`PRESETS` in its module) wherever the Config still holds that MAIRL default, so a field
+fields it tunes (`PRESETS` in its module, keyed (algo, env, preset), (algo, env, "*") or (algo, "continuous", "*")) wherever the Config still holds that MAIRL default, so a field
 given on the command line wins (unless it is given with exactly the MAIRL default value).
 """
 from __future__ import annotations
@@ -51,8 +51,10 @@ def config_for(algo: str, env: str = "gridworld", preset: str = "paper", **top) 
 def with_preset(cfg: Config) -> Config:
     """Applies the baseline preset of (cfg.algo, cfg.env, cfg.preset) to the fields still at MAIRL's default."""
     module = importlib.import_module(f"mairl_jax.baselines.{_MODULES[cfg.algo]}")
-    overrides = getattr(module, "PRESETS", {}).get((cfg.algo, cfg.env, cfg.preset)) or \
-        getattr(module, "PRESETS", {}).get((cfg.algo, cfg.env, "*"), {})
+    presets = getattr(module, "PRESETS", {})
+    kind = "gridworld" if cfg.env == "gridworld" else "continuous"  # the two families preset_config knows
+    overrides = presets.get((cfg.algo, cfg.env, cfg.preset)) or presets.get((cfg.algo, cfg.env, "*")) or \
+        presets.get((cfg.algo, kind, "*"), {})
     default = preset_config(cfg.env, cfg.preset)
     changes = {}
     for section, fields in overrides.items():

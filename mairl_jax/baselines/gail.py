@@ -56,6 +56,11 @@ PRESETS = {
     # AIRL: alpha = train.entropy_weight = 1 (the GridWorld preset's AIRL optimum).
     ("airl", "gridworld", "paper"): _GRID,
     ("airl", "gridworld", "tiny"): _preset(_GRID, **_TINY),
+    # Continuous control (measured on pointmass, docs/DESIGN.md): GAIL's softplus(l) reward saturates (every policy
+    # sample gets ~0, normalized return -1.1 whatever alpha, D regularisation or D learning rate); the logit
+    # log D - log(1 - D) keeps the ranking (0.90). GAIL's D has no log pi, so alpha = 1 (AIRL's optimum) swamps
+    # it (-1.1): GAIL keeps a small causal-entropy weight.
+    ("gail", "continuous", "*"): {"train": {"entropy_weight": 0.1}, "disc": {"gail_reward": "logit"}},
 }
 # PPO settings that are not Config fields, per (algo, env); anything else takes PpoConfig's defaults.
 PPO_SETTINGS = {
@@ -96,8 +101,9 @@ class GailDiscriminator:
         return self.net.apply(params, obs_n, act_n)
 
     def reward(self, params, obs_n, act_n) -> jax.Array:
-        """GAIL's generator reward -log(1 - D) = softplus(logit) [...]."""
-        return jax.nn.softplus(self.logit(params, obs_n, act_n))
+        """The generator reward [...]: -log(1 - D) = softplus(logit) (GAIL's), or the logit (cfg.gail_reward)."""
+        l = self.logit(params, obs_n, act_n)
+        return jax.nn.softplus(l) if self.cfg.gail_reward == "softplus" else l
 
     def f(self, params, obs_n, act_n, next_obs_n, term) -> jax.Array:
         return self.reward(params, obs_n, act_n)

@@ -25,6 +25,7 @@ from mairl_jax.types import Transitions
 PRESETS = {
     ("mgail", "gridworld", "paper"): {"train": {"entropy_weight": 0.15, "iterations": 250}},
     ("mgail", "gridworld", "tiny"): {"train": {"entropy_weight": 0.15}},
+    ("mgail", "continuous", "*"): {"train": {"entropy_weight": 0.1}, "disc": {"gail_reward": "logit"}},  # as GAIL's
 }
 
 
