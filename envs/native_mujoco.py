@@ -406,6 +406,114 @@ def _make_auto_reset(reset):
 
 
 # ==================================================================================================
+# numpy-facing batch for host loops
+# ==================================================================================================
+_ENV_CACHE: dict = {}
+
+
+def cached_env(name: str, episode_length: int = 1000) -> NativeEnv:
+    """One NativeEnv per (name, episode_length) per process, so that its jitted functions are compiled once."""
+    k = (name, int(episode_length))
+    if k not in _ENV_CACHE:
+        _ENV_CACHE[k] = NativeEnv(name, episode_length=episode_length)
+    return _ENV_CACHE[k]
+
+
+class NativeVecEnv:
+    """N NativeEnv's as one numpy-facing batch (a jitted vmapped step per call; BraxEnv's time limit and
+    auto-reset). Resets draw from PRNGKey(seed) (reset_all folds in a counter), then from each env's own key.
+
+    step(action [N, act_dim]) -> (obs, reward, term, trunc, next_obs): obs is the post-reset observation for envs
+    that ended, next_obs the true s_{t+1}. physics_step(action) -> (next_obs, reward, term): the brax env's step
+    alone (no time limit, no reset, t unchanged). set_state(ids, qpos, qvel): fresh episodes at given states."""
+
+    def __init__(self, env_name: str, num_envs: int, episode_length: int = 1000, seed: int = 0, nthread: int = 1,
+                 env: NativeEnv | None = None):
+        self.env = env if env is not None else cached_env(env_name, episode_length)
+        if self.env.spec.episode_length != episode_length:
+            raise ValueError(f"env episode_length {self.env.spec.episode_length} != {episode_length}")
+        if int(nthread) != self.env.sim.nthread:  # batches keep no state between calls: rebuilding them is safe
+            self.env.sim.nthread, self.env.sim._batches = int(nthread), {}
+        self.name = env_name
+        self.model = self.env.model
+        self.n_frames = self.env.sim.n_frames
+        self.dt = float(np.asarray(self.env.brax_env.dt))
+        self.num_envs, self.episode_length = num_envs, episode_length
+        self.obs_dim, self.act_dim = self.env.spec.obs_dim, self.env.spec.act_dim
+        self._key = jax.random.PRNGKey(seed)
+        self._resets = 0
+        fns = self.env.__dict__.setdefault("_vec_fns", {})
+        if not fns:
+            e = self.env
+            fns["reset"] = jax.jit(jax.vmap(e.reset))
+            fns["step"] = jax.jit(jax.vmap(e.step))
+
+            def physics(s, a):
+                stepped, next_obs, reward, term = e.physics_step(s, a)
+                return stepped.replace(t=s.t), (next_obs, reward, term)
+
+            fns["physics"] = jax.jit(jax.vmap(physics))
+            fns["state_at"] = jax.jit(jax.vmap(e.state_at))
+            fns["set"] = jax.jit(lambda s, ids, new: jax.tree_util.tree_map(lambda x, y: x.at[ids].set(y), s, new))
+        self._fns = fns
+        self.reset_all()
+
+    def _keys(self, n: int):
+        self._resets += 1
+        return jax.random.split(jax.random.fold_in(self._key, self._resets), n)
+
+    # -- state ---------------------------------------------------------------------------------------
+    def _obs(self) -> np.ndarray:
+        return np.asarray(self.state.obs)
+
+    @property
+    def t(self) -> np.ndarray:
+        return np.asarray(self.state.t)
+
+    def _rows(self) -> np.ndarray:
+        return _unbits(np.asarray(self.state.inner.pipeline_state.sim))
+
+    @property
+    def _qpos(self) -> np.ndarray:
+        """[N, nq] float64 qpos of the engine state."""
+        return self._rows()[:, self.env.sim._cols("qpos")]
+
+    @property
+    def _qvel(self) -> np.ndarray:
+        return self._rows()[:, self.env.sim._cols("qvel")]
+
+    def sample_init(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """n states from the env's reset distribution: (qpos [n, nq], qvel [n, nv]) float64."""
+        s = self._fns["reset"](self._keys(n))
+        rows = _unbits(np.asarray(s.inner.pipeline_state.sim))
+        return rows[:, self.env.sim._cols("qpos")], rows[:, self.env.sim._cols("qvel")]
+
+    def set_state(self, ids, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        """Fresh episodes (t = 0) at (qpos, qvel) for envs ids (in the default float dtype: float32 unless
+        jax_enable_x64; quaternions normalised)."""
+        ids = np.asarray(ids, np.int32)
+        new = self._fns["state_at"](self._keys(ids.size), jnp.asarray(qpos), jnp.asarray(qvel))
+        self.state = new if ids.size == self.num_envs and (ids == np.arange(self.num_envs)).all() else \
+            self._fns["set"](self.state, jnp.asarray(ids), new)
+
+    def reset_all(self) -> np.ndarray:
+        self.state = self._fns["reset"](self._keys(self.num_envs))
+        return self._obs()
+
+    # -- step ----------------------------------------------------------------------------------------
+    def physics_step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        self.state, out = self._fns["physics"](self.state, jnp.asarray(action, jnp.float32))
+        next_obs, reward, term = jax.device_get(out)
+        return next_obs, reward, term > 0
+
+    def step(self, action: np.ndarray):
+        self.state, out = self._fns["step"](self.state, jnp.asarray(action, jnp.float32))
+        obs, next_obs, reward, term, trunc = jax.device_get(
+            (self.state.obs, out.next_obs, out.reward, out.term, out.trunc))
+        return obs, reward, term > 0, trunc > 0, next_obs
+
+
+# ==================================================================================================
 # Native vs MJX on the same states and actions
 # ==================================================================================================
 FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}

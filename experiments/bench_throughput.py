@@ -1,6 +1,10 @@
 """Training-loop env steps/s next to pure simulation steps/s, same env, batch and device, one process.
 
-    python -m experiments.bench_throughput --env halfcheetah [--preset paper] [--chunks 3] [--out FILE.json] [cli flags]
+    python -m experiments.bench_throughput --env halfcheetah [--backend mjx|native] [--preset paper] [--chunks 3]
+        [--out FILE.json] [cli flags]
+
+--backend native: the brax env on MuJoCo's C engine (envs/native_mujoco.py) for collection and evaluation;
+the default is the config's backend (mjx).
 
 Pure simulation: vmap(N) x lax.scan(T) of env.step with uniform random actions (jitted, timed after compile).
 Training: the MAIRL jitted chunk (collect + buffer + F + D + pathwise policy update), timed after compile.
@@ -8,6 +12,7 @@ Training: the MAIRL jitted chunk (collect + buffer + F + D + pathwise policy upd
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 
@@ -62,13 +67,17 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--chunks", type=int, default=3)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--backend", choices=("mjx", "native"), default=None,
+                    help="physics of the brax env (default: the config's, mjx)")
     args, rest = ap.parse_known_args()
     cfg = parse(rest)
+    if args.backend is not None:
+        cfg = dataclasses.replace(cfg, backend=args.backend)
     env = make_env(cfg)
     t = cfg.train
     sim = pure_sim_steps_per_s(env, t.num_envs, t.horizon)
     train, first = train_steps_per_s(cfg, env, args.chunks)
-    rec = {"env": cfg.env, "gradient": t.gradient, "num_envs": t.num_envs, "horizon": t.horizon,
+    rec = {"env": cfg.env, "backend": cfg.backend, "gradient": t.gradient, "num_envs": t.num_envs, "horizon": t.horizon,
            "device": str(jax.devices()[0].device_kind), "pure_sim_steps_per_s": sim, "train_steps_per_s": train,
            "throughput_ratio": train / sim, "compile_and_first_chunk_s": first}
     print(json.dumps(rec), flush=True)

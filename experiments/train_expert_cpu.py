@@ -22,22 +22,22 @@ Per env, writes under --out-dir:
                             value net, config, training summary. `--params FILE` re-records without training.
   <env>_expert.html         brax viewer of the first expert episode (skipped, with a warning, if rendering fails)
 
-Native simulator (NativeVecEnv). The MjModel is the brax env's own `sys.mj_model` (brax.io.mjcf.load builds the
-System from it and keeps it as a static field), with the System's solver options copied over: brax's mjx ant
-sets Newton, 1 iteration, 4 line-search steps and no Euler damping through sys.tree_replace, which does not
-touch mj_model. N envs step in one mujoco.batch.Batch (MuJoCo 4; measured, 64 envs, 2-core machine, idle:
-halfcheetah 35k env steps/s on 1 thread, 62k on 2; ant 27k / 49k; a Python loop of mj_step over 64 MjData:
-23k / 24k; mujoco.rollout with 2 threads: 28k / 18k). Semantics reproduced from brax/envs/half_cheetah.py and
-ant.py: n_frames = 5 substeps of dt 0.01 with ctrl = action; obs = concat(qpos[1:], qvel) (halfcheetah, 17)
-or concat(qpos[2:], qvel) (ant, 27: no contact forces); reward = (x_after - x_before) / dt - c * sum(a^2)
-(c = 0.1; ant: c = 0.5, + healthy reward 1, no contact cost) where x is the torso's xpos as mjx.step leaves it
-(the state before the last substep, as mj_step does; after a reset that of the reset state); ant terminates
-when that torso z leaves [0.2, 1.0]; reset qpos = init_q (brax's, ant: z 0.55 and its leg pose) + U(-0.1,
-0.1), qvel = 0.1 N(0, 1), time / ctrl / warmstart zeroed, quaternions normalised (mjx.forward writes them back
-normalised, mj_forward does not). BraxEnv's time limit: truncation at episode_length, auto-reset.
+Native simulator: envs.native_mujoco.NativeVecEnv, a numpy-facing batch of envs.native_mujoco.NativeEnv (the
+project's one native simulator): the brax env's own reset / step / reward / observation code in JAX with its
+physics (n_frames substeps with ctrl = action) stepped by MuJoCo's C engine in a mujoco.batch.Batch, on the brax
+env's own MjModel (System.mj_model) with the System's solver options copied over (brax's mjx ant sets Newton, 1
+iteration, 4 line-search steps and no Euler damping through sys.tree_replace, which does not touch mj_model).
+Generic, so every brax env with an mjx backend trains here (hopper and walker2d have PPO_CONFIGS; untuned). Before
+this simulator was shared, this script had its own per-env numpy re-implementation of halfcheetah / ant (measured,
+64 envs, 2-core machine, idle: halfcheetah 35k env steps/s on 1 thread; the shared one adds one jitted JAX call
+per step, see docs/RESULTS.md "Native MuJoCo backend (CPU)"). BraxEnv's time limit: truncation at episode_length,
+auto-reset.
 
-Match with MJX (sim_match, --check-sim; tests/test_train_expert_cpu.py). Same (qpos, qvel), same uniform
-random actions, 4 envs, 50 steps, no resets. MJX in float64 (JAX_ENABLE_X64=1) vs native: halfcheetah max
+Match with MJX (sim_match, --check-sim; tests/test_train_expert_cpu.py and tests/test_native_mujoco.py). The
+shared simulator, same reset keys (so the same initial states, from brax's own reset code), same uniform random
+actions, MJX in float64: identical observations and rewards (after the float32 cast) over 10 steps for
+halfcheetah, hopper, walker2d, humanoid, reacher, inverted_(double_)pendulum and ant with a converged solver.
+Measured earlier with this script's previous simulator, same (qpos, qvel), 4 envs, 50 steps, no resets: MJX in float64 (JAX_ENABLE_X64=1) vs native: halfcheetah max
 |obs diff| 8e-7 .. 2e-6, |reward diff| 6e-8 .. 1e-7 (the float32 cast of the native obs); ant with a converged
 solver on both sides (50 iterations): 5e-7 / 1e-7, 88 terminations, all at the same steps. Ant with brax's
 mjx options (1 Newton iteration, 4 line-search steps): 5e-7 for the first 5 steps, then O(1) apart at a
@@ -95,142 +95,12 @@ import warnings
 
 import numpy as np
 
-# Brax env constructor settings that the native simulator reproduces (the brax defaults; see
-# brax/envs/half_cheetah.py and brax/envs/ant.py).
-ENV_DEFS = {
-    "halfcheetah": dict(qpos_skip=1, forward_weight=1.0, ctrl_cost=0.1, healthy_reward=0.0, healthy_z=None,
-                        reset_noise=0.1),
-    "ant": dict(qpos_skip=2, forward_weight=1.0, ctrl_cost=0.5, healthy_reward=1.0, healthy_z=(0.2, 1.0),
-                reset_noise=0.1),
-}
-# mjx Model options that brax's env constructors override with sys.tree_replace: that changes the System (an
-# mjx.Model) but not System.mj_model (a static field), so they are copied onto the native model by hand.
-_OPT_FIELDS = ("timestep", "solver", "iterations", "ls_iterations", "disableflags", "enableflags", "integrator",
-               "cone", "jacobian", "tolerance", "ls_tolerance", "impratio")
+from envs.native_mujoco import NativeVecEnv, brax_env, native_model  # noqa: E402,F401  (the native simulator)
 
-
-def brax_env(env_name: str):
-    """The raw brax env (mjx backend) that envs.brax_envs.BraxEnv wraps."""
-    from brax import envs as brax_envs
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return brax_envs.get_environment(env_name, backend="mjx")
-
-
-def native_model(env):
-    """A copy of the brax env's MuJoCo model (System.mj_model) with the System's solver options applied."""
-    import copy
-
-    m = copy.copy(env.sys.mj_model)  # MjModel's copy is a deep copy
-    for f in _OPT_FIELDS:
-        v = np.asarray(getattr(env.sys.opt, f))
-        cur = getattr(m.opt, f)
-        setattr(m.opt, f, type(cur)(v.item()) if np.ndim(cur) == 0 else v)
-    if not np.allclose(m.opt.timestep, np.asarray(env.sys.opt.timestep)):
-        raise AssertionError("timestep not copied")
-    return m
-
-
-class NativeVecEnv:
-    """N copies of a brax env (halfcheetah | ant) simulated by MuJoCo's C engine (mujoco.batch.Batch).
-
-    Reproduces the brax env's step (n_frames mj_step substeps with ctrl = action), its observation
-    (qpos[skip:], qvel), reward, healthy-z termination and reset distribution (init_q + U(-s, s), s N(0, 1) qvel),
-    plus BraxEnv's time limit / auto-reset. As in brax (which reads pipeline_state.x after mjx.step), the body
-    positions used by the reward and termination are mj_step's derived xpos, i.e. those of the state before
-    the last substep; after a reset they are those of the reset state (mj_forward).
-
-    step(action [N, act_dim]) -> (obs, reward, term, trunc, next_obs): obs is the post-reset observation for
-    envs that ended, next_obs the true s_{t+1} (pre-reset)."""
-
-    def __init__(self, env_name: str, num_envs: int, episode_length: int = 1000, seed: int = 0, nthread: int = 1,
-                 env=None):
-        import mujoco
-        from mujoco.batch import Batch
-
-        self.name = env_name
-        self.cfg = ENV_DEFS[env_name]
-        env = env if env is not None else brax_env(env_name)
-        self.model = native_model(env)
-        self.n_frames = int(env._n_frames)
-        self.dt = float(np.asarray(env.dt))  # float32 0.05 in brax: the same constant divides here
-        self.init_q = np.asarray(env.sys.init_q, np.float64)
-        self.num_envs = num_envs
-        self.episode_length = episode_length
-        self.obs_dim = self.model.nq - self.cfg["qpos_skip"] + self.model.nv
-        self.act_dim = self.model.nu
-        self.rng = np.random.default_rng(seed)
-        self.batch = Batch(self.model, num_envs, nthread=nthread)
-        self._qpos, self._qvel = self.batch.bind("qpos"), self.batch.bind("qvel")
-        self._ctrl = self.batch.bind("ctrl")
-        self._mj = mujoco
-        jt, adr = self.model.jnt_type, self.model.jnt_qposadr
-        free, ball = int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL)
-        self._quat_adr = [int(adr[j]) + (3 if int(jt[j]) == free else 0) for j in range(self.model.njnt)
-                          if int(jt[j]) in (free, ball)]
-        self.t = np.zeros(num_envs, np.int64)
-        self.x_before = np.zeros((num_envs, 3))
-        self.reset_all()
-
-    # -- state ---------------------------------------------------------------------------------------
-    def _obs(self) -> np.ndarray:
-        return np.concatenate([self._qpos[:, self.cfg["qpos_skip"]:], self._qvel], 1).astype(np.float32)
-
-    def _torso_xpos(self) -> np.ndarray:
-        return np.array(self.batch.bind("xpos")[:, 1], np.float64)
-
-    def set_state(self, ids, qpos: np.ndarray, qvel: np.ndarray) -> None:
-        """Fresh episodes at (qpos, qvel) for envs ids: time, ctrl, act and solver warmstart zeroed (as
-        mjx.make_data / BraxEnv's resets), then mj_forward for the body positions."""
-        ids = np.asarray(ids, np.int64)
-        qpos = np.array(qpos, np.float64)
-        for a in self._quat_adr:  # mjx.forward writes normalised quaternions back to qpos; mj_forward does not
-            qpos[:, a:a + 4] /= np.linalg.norm(qpos[:, a:a + 4], axis=1, keepdims=True)
-        self.batch.reset(ids, stage=self._mj.mjtStage.mjSTAGE_NONE.value)
-        self._qpos[ids] = qpos
-        self._qvel[ids] = qvel
-        self.batch.forward(ids)
-        self.x_before[ids] = self._torso_xpos()[ids]
-        self.t[ids] = 0
-
-    def sample_init(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        s = self.cfg["reset_noise"]
-        qpos = self.init_q + self.rng.uniform(-s, s, (n, self.model.nq))
-        qvel = s * self.rng.standard_normal((n, self.model.nv))
-        return qpos, qvel
-
-    def reset_all(self) -> np.ndarray:
-        self.set_state(np.arange(self.num_envs), *self.sample_init(self.num_envs))
-        return self._obs()
-
-    # -- step ----------------------------------------------------------------------------------------
-    def physics_step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One brax env step of every env, no time limit or reset: (next_obs, reward, term)."""
-        action = np.asarray(action, np.float64)
-        self._ctrl[:] = action
-        self.batch.step(nstep=self.n_frames)
-        x = self._torso_xpos()
-        c = self.cfg
-        reward = c["forward_weight"] * (x[:, 0] - self.x_before[:, 0]) / self.dt - c["ctrl_cost"] * np.sum(
-            np.square(action), 1)
-        term = np.zeros(self.num_envs, bool)
-        if c["healthy_z"] is not None:
-            lo, hi = c["healthy_z"]
-            term = (x[:, 2] < lo) | (x[:, 2] > hi)
-            reward = reward + c["healthy_reward"]  # brax: terminate_when_unhealthy -> the full healthy reward
-        self.x_before = x
-        return self._obs(), reward.astype(np.float32), term
-
-    def step(self, action: np.ndarray):
-        next_obs, reward, term = self.physics_step(action)
-        self.t += 1
-        trunc = (self.t >= self.episode_length) & ~term
-        done = np.flatnonzero(term | trunc)
-        if done.size:
-            self.set_state(done, *self.sample_init(done.size))
-        obs = self._obs() if done.size else next_obs
-        return obs, reward, term, trunc, next_obs
+# Envs whose observation is concat(qpos[k:], qvel) (k below): one_step_check rebuilds the engine state from a
+# recorded observation for those; other envs' observations (hopper / walker2d: torso z from the body position,
+# clipped velocities) do not determine the state, and the check is skipped.
+OBS_QPOS_SKIP = {"halfcheetah": 1, "ant": 2}
 
 
 # ==================================================================================================
@@ -266,6 +136,9 @@ class PPOConfig:
 PPO_CONFIGS = {
     "halfcheetah": PPOConfig(seed=1),
     "ant": PPOConfig(num_timesteps=50_000_000, entropy_cost=0.0, seed=1),
+    # Not tuned or run to convergence yet (the generic native simulator covers them; --tiny is tested).
+    "hopper": PPOConfig(num_timesteps=10_000_000),
+    "walker2d": PPOConfig(num_timesteps=20_000_000),
 }
 TINY_OVERRIDES = dict(num_timesteps=4096, num_envs=8, unroll_length=16, num_epochs=2, num_minibatches=2,
                       episode_length=64, eval_envs=2, eval_every_s=1e9)
@@ -452,12 +325,12 @@ def _jitted_policy(deterministic: bool):
 
 
 def evaluate_native(env_name: str, pparams: dict, num_envs: int, episode_length: int, seed: int,
-                    deterministic: bool = True, env=None) -> list[float]:
+                    deterministic: bool = True) -> list[float]:
     """Each of num_envs envs' FIRST episode (to termination or the time limit) with the native simulator:
     returns [num_envs]."""
     import jax
 
-    sim = NativeVecEnv(env_name, num_envs, episode_length=episode_length, seed=seed, env=env)
+    sim = NativeVecEnv(env_name, num_envs, episode_length=episode_length, seed=seed)
     pol = _jitted_policy(deterministic)
     key = jax.random.PRNGKey(seed)
     obs = sim._obs()
@@ -482,9 +355,8 @@ def train_ppo(env_name: str, cfg: PPOConfig, max_minutes: float | None, log=prin
     import jax.numpy as jnp
 
     t0 = time.perf_counter()
-    env = brax_env(env_name)
     sim = NativeVecEnv(env_name, cfg.num_envs, episode_length=cfg.episode_length, seed=cfg.seed,
-                       nthread=sim_threads, env=env)
+                       nthread=sim_threads)
     act_fn, value_fn, update_fn, tx = build_fns(cfg)
     key = jax.random.PRNGKey(cfg.seed)
     key, k_init = jax.random.split(key)
@@ -520,7 +392,7 @@ def train_ppo(env_name: str, cfg: PPOConfig, max_minutes: float | None, log=prin
     def do_eval(tag):
         t = time.perf_counter()
         rets = evaluate_native(env_name, policy_params(params, obs_rms), cfg.eval_envs, cfg.episode_length,
-                               seed=10_000 + iteration, env=env)
+                               seed=10_000 + iteration)
         recent = [r for _, r, _ in finished[-2 * N:]]
         row = dict(step=int(steps), wall_s=round(time.perf_counter() - t0, 1),
                    eval_return=float(np.mean(rets)), eval_return_std=float(np.std(rets)),
@@ -645,18 +517,21 @@ def load_params(path: str) -> dict:
 # ==================================================================================================
 # Sim check on the recording: one-step native prediction of the MJX-recorded transitions
 # ==================================================================================================
-def one_step_check(env_name: str, episodes, env=None, chunk: int = 1000) -> dict:
+def one_step_check(env_name: str, episodes, chunk: int = 1000) -> dict:
     """For every recorded transition (s_t, a_t, s_{t+1}) of the MJX recording, set the native simulator to
     s_t (x/y position are not observed; the dynamics are translation invariant, so they are set to 0), apply
     a_t and compare with the recorded s_{t+1}. No chaotic error growth here: this is the per-step model
-    mismatch (float32 MJX vs float64 MuJoCo C, plus solver warmstart, which the obs does not carry)."""
-    sim0 = NativeVecEnv(env_name, 1, env=env)
-    skip, nq = sim0.cfg["qpos_skip"], sim0.model.nq
+    mismatch (float32 MJX vs float64 MuJoCo C, plus solver warmstart, which the obs does not carry). Envs not
+    in OBS_QPOS_SKIP: {'skipped': reason}."""
+    if env_name not in OBS_QPOS_SKIP:
+        return dict(skipped=f"the {env_name} observation does not determine the simulator state")
+    skip = OBS_QPOS_SKIP[env_name]
     obs = np.concatenate([o[:-1] for o, _, _, _ in episodes])
     nxt = np.concatenate([o[1:] for o, _, _, _ in episodes])
     act = np.concatenate([a for _, a, _, _ in episodes])
     n = min(chunk, obs.shape[0])
-    sim = NativeVecEnv(env_name, n, env=env)
+    sim = NativeVecEnv(env_name, n, episode_length=10 ** 9)
+    nq = sim.model.nq
     errs = []
     for i in range(0, obs.shape[0] - n + 1, n):
         o = obs[i:i + n].astype(np.float64)
@@ -673,58 +548,18 @@ def one_step_check(env_name: str, episodes, env=None, chunk: int = 1000) -> dict
 # ==================================================================================================
 # Native vs MJX: the same start state, the same actions
 # ==================================================================================================
-FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
-
-
 def sim_match(env_name: str, steps: int = 30, num_envs: int = 4, seed: int = 0,
               solver_iterations: int | None = None) -> dict:
-    """Roll NativeVecEnv.physics_step and the raw brax env's step (MJX) from the same (qpos, qvel) with the
-    same uniform random actions for `steps` steps (no resets on either side) and return the max abs
-    difference of obs, reward and done per step. MJX runs in float32 unless JAX_ENABLE_X64=1 (then float64,
-    as the native engine). solver_iterations: override opt.iterations (and ls_iterations=50) on both sides,
-    e.g. to compare converged solves for ant, whose brax mjx settings use 1 Newton iteration."""
-    import jax
-    import jax.numpy as jnp
+    """envs.native_mujoco.match_mjx (NativeEnv vs BraxEnv on MJX from the same reset keys with the same random
+    actions; float64 MJX under JAX_ENABLE_X64=1), in this script's --check-sim format: obs_err [steps + 1]
+    (the reset observation first), rew_err [steps], done_mismatch, dones."""
+    from envs.native_mujoco import match_mjx
 
-    env = brax_env(env_name)
-    if solver_iterations is not None:
-        env.sys = env.sys.tree_replace({"opt.iterations": int(solver_iterations), "opt.ls_iterations": 50})
-    sim = NativeVecEnv(env_name, num_envs, episode_length=10 ** 9, seed=seed, env=env)
-    q0, qd0 = sim.sample_init(num_envs)
-    sim.set_state(np.arange(num_envs), q0, qd0)
-    acts = np.random.default_rng(seed + 1).uniform(-1, 1, (steps, num_envs, sim.act_dim)).astype(np.float32)
-    n_obs, n_rew, n_done = [sim._obs()], [], []
-    for k in range(steps):
-        o, r, d = sim.physics_step(acts[k])
-        n_obs.append(o)
-        n_rew.append(r)
-        n_done.append(d)
-    dtype = jnp.zeros(()).dtype  # float64 under JAX_ENABLE_X64
-
-    def roll(q, qd, a):
-        s = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), num_envs))
-        ps = jax.vmap(env.pipeline_init)(q, qd)
-        s = s.replace(pipeline_state=ps, obs=jax.vmap(env._get_obs)(ps))
-
-        def body(s, a_t):
-            s = jax.vmap(env.step)(s, a_t)
-            return s, (s.obs, s.reward, s.done)
-
-        return s.obs, jax.lax.scan(body, s, a)[1]
-
-    t0 = time.perf_counter()
-    o0, (m_obs, m_rew, m_done) = jax.device_get(jax.jit(roll, compiler_options=FAST_COMPILE)(
-        jnp.asarray(q0, dtype), jnp.asarray(qd0, dtype), jnp.asarray(acts, dtype)))
-    mjx_s = time.perf_counter() - t0
-    m_obs = np.concatenate([np.asarray(o0)[None], np.asarray(m_obs)])
-    obs_err = np.abs(m_obs - np.asarray(n_obs)).max(axis=(1, 2))
-    rew_err = np.abs(np.asarray(m_rew) - np.asarray(n_rew)).max(axis=1)
-    done_mismatch = ((np.asarray(m_done) > 0) != np.asarray(n_done)).sum(axis=1)
-    return dict(env=env_name, x64=bool(dtype == jnp.float64), steps=steps, num_envs=num_envs,
-                solver_iterations=int(np.asarray(env.sys.opt.iterations)),
-                obs_err=obs_err.tolist(), rew_err=rew_err.tolist(), done_mismatch=done_mismatch.tolist(),
-                dones=int(np.asarray(n_done).sum()), obs_abs_max=float(np.abs(np.asarray(n_obs)).max()),
-                rew_abs_max=float(np.abs(np.asarray(n_rew)).max()), mjx_compile_run_s=round(mjx_s, 1))
+    r = match_mjx(env_name, steps, num_envs, seed=seed, solver_iterations=solver_iterations)
+    return dict(env=env_name, x64=r["x64"], steps=steps, num_envs=num_envs, solver_iterations=r["solver_iterations"],
+                obs_err=[r["obs0_err"]] + r["obs_err"], rew_err=r["rew_err"], done_mismatch=[r["term_mismatch"]],
+                dones=r["terms"], obs_abs_max=r["obs_abs_max"], rew_abs_max=r["rew_abs_max"],
+                mjx_compile_run_s=r["mjx_s"])
 
 
 # ==================================================================================================
@@ -756,7 +591,6 @@ def run_one(env_name: str, args, log=print) -> dict:
     episode_length = args.episode_length or (TINY_EPISODE_LENGTH if args.tiny else 1000)
     episodes = args.episodes if args.episodes is not None else (TINY_EPISODES if args.tiny else 50)
     params_path = os.path.join(args.out_dir, f"{env_name}_cpu_ppo_params.pkl")
-    benv = brax_env(env_name)
 
     if args.params:
         blob = load_params(args.params)
@@ -782,7 +616,7 @@ def run_one(env_name: str, args, log=print) -> dict:
 
     # Native deterministic return over the same number of episodes and episode length as the recording.
     t_nat = time.perf_counter()
-    native_rets = evaluate_native(env_name, pparams, episodes, episode_length, seed=args.seed + 1, env=benv)
+    native_rets = evaluate_native(env_name, pparams, episodes, episode_length, seed=args.seed + 1)
     native_eval_s = time.perf_counter() - t_nat
     log(f"[{env_name}] native deterministic return {np.mean(native_rets):.1f} +- {np.std(native_rets):.1f} "
         f"({episodes} eps x {episode_length} steps, {native_eval_s:.1f}s)")
@@ -791,9 +625,12 @@ def run_one(env_name: str, args, log=print) -> dict:
     rec_env = BraxEnv(env_name, backend="mjx", episode_length=episode_length)
     jparams = jax.tree_util.tree_map(jnp.asarray, pparams)
     rec = record_demos(env_name, rec_env, make_policy, jparams, episodes, args)
-    check = one_step_check(env_name, rec["expert_eps"], env=benv)
-    log(f"[{env_name}] one-step native vs MJX-recorded s_t+1 over {check['transitions']} transitions: "
-        f"max abs {check['max_abs']:.2e}, mean abs {check['mean_abs']:.2e} (|obs| <= {check['obs_abs_max']:.1f})")
+    check = one_step_check(env_name, rec["expert_eps"])
+    if "skipped" in check:
+        log(f"[{env_name}] one-step native vs MJX check skipped: {check['skipped']}")
+    else:
+        log(f"[{env_name}] one-step native vs MJX-recorded s_t+1 over {check['transitions']} transitions: "
+            f"max abs {check['max_abs']:.2e}, mean abs {check['mean_abs']:.2e} (|obs| <= {check['obs_abs_max']:.1f})")
 
     nat = np.asarray(native_rets)
     extra = dict(
