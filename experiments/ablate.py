@@ -52,6 +52,7 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
     p.add_argument("--parallel", type=int, default=1)
     p.add_argument("--threads", type=int, default=2, help="CPU cores per run")
+    p.add_argument("--first-core", type=int, default=0, help="pin runs to cores from this one on")
     p.add_argument("--root", default="runs/ablate")
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
@@ -61,7 +62,7 @@ def main(argv=None) -> int:
     ncpu = os.cpu_count() or 1
     slots: queue.Queue = queue.Queue()  # disjoint core sets, one per concurrent run
     for i in range(args.parallel):
-        slots.put([(i * args.threads + c) % ncpu for c in range(args.threads)])
+        slots.put([(args.first_core + i * args.threads + c) % ncpu for c in range(args.threads)])
 
     def pinned(n, f, s):
         cores = slots.get()

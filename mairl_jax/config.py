@@ -151,8 +151,10 @@ class Config:
     """GridWorld: seed of the generated demonstrations."""
     reward_map: Optional[str] = None
     """GridWorld: a .npy file with a 5x5 reward map (default: the shipped map)."""
-    backend: str = "mjx"
-    """Brax envs: physics backend (mjx, generalized, positional, spring)."""
+    backend: str = "auto"
+    """Brax envs: physics backend (mjx, native, generalized, positional, spring). `auto`: MuJoCo's C engine
+    (`native`, 10-50x faster on a CPU) when the run needs no gradient through the simulator and JAX runs on a CPU;
+    MJX otherwise (GPU, or the `sim` gradient mode)."""
     force_new: bool = False
     """Start over in an existing run directory made with another config (deletes its checkpoints)."""
     policy: PolicyConfig = PolicyConfig()

@@ -3,7 +3,8 @@
 `model` mode (MGAIL's trick): values from the real env, Jacobians from F:
     s_hat_{t+1} = F(s_hat_t, a_t) + stop_gradient(s_{t+1} - F(s_hat_t, a_t)),
 so jax.grad through the scan is the SVG(inf) backward recursion, including dr/ds' (F_s + F_a pi_s).
-`imagined` mode uses F's values too (s_hat_{t+1} = F(...), clipped to the expert range), restarting from the
+`imagined` mode uses F's values too (s_hat_{t+1} = F(...), its value clipped to the expert range with the
+gradient passed straight through), restarting from the
 real state every H steps. `sim` mode differentiates through env.step itself.
 """
 from __future__ import annotations
@@ -130,8 +131,8 @@ def model_objective(fns: ReplayFns, rollout: Rollout, norm: Normalizer, dyn_carr
         act, logp = fns.act(s_hat, tr.eps)
         dyn_carry, pred = fns.next(dyn_carry, s_hat, act)
         err = jnp.sqrt(jnp.mean(((tr.next_obs - pred) / norm.delta_std) ** 2, -1))
-        if spec.imagined:
-            s_next = jnp.clip(pred, norm.obs_lo, norm.obs_hi)
+        if spec.imagined:  # clipped to the expert range in value only: a plain clip would zero the gradient there
+            s_next = pred + sg(jnp.clip(pred, norm.obs_lo, norm.obs_hi) - pred)
         else:
             s_next = pred + sg(tr.next_obs - pred)
             if spec.gate > 0:

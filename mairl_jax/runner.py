@@ -33,7 +33,22 @@ def make_env(cfg: Config):
     """The env of a config."""
     if cfg.env == "gridworld":
         return registry.make("gridworld", reward_map=cfg.reward_map, episode_length=cfg.demo_steps)
-    return registry.make(cfg.env, backend=cfg.backend, differentiable=cfg.train.gradient == "sim")
+    return registry.make(cfg.env, backend=physics_backend(cfg), differentiable=cfg.train.gradient == "sim")
+
+
+def make_eval_env(cfg: Config, env):
+    """The env policies are scored on: `env` itself, except in `sim` mode, whose differentiable env runs MJX with
+    one solver iteration; the demos and the expert's return come from the env's normal solver, so evaluate there."""
+    if cfg.train.gradient != "sim":
+        return env
+    return make_env(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, gradient="model")))
+
+
+def physics_backend(cfg: Config) -> str:
+    """cfg.backend, with `auto` resolved: native MuJoCo on a CPU unless the sim gradient mode needs MJX."""
+    if cfg.backend != "auto":
+        return cfg.backend
+    return "mjx" if cfg.train.gradient == "sim" or jax.default_backend() != "cpu" else "native"
 
 
 def expert_demos(cfg: Config, env) -> data.Demonstrations:
@@ -144,7 +159,7 @@ def run(cfg: Config) -> dict:
 
 def _train_loop(cfg, algo, state, expert, store, sink, key_eval, wall0) -> dict:
     t = cfg.train
-    chunk = algo.make_chunk()
+    chunk, eval_env = algo.make_chunk(), make_eval_env(cfg, algo.env)
     stop = _Stop()
     old = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGINT)}
     progress, start, n_chunks = Progress(t.iterations, int(state.iteration)), time.time(), 0
@@ -155,7 +170,7 @@ def _train_loop(cfg, algo, state, expert, store, sink, key_eval, wall0) -> dict:
             state, m = chunk(state, expert)
             n_chunks += 1
             it = int(state.iteration)
-            returns = np.asarray(evaluate.policy_returns(algo.env, algo.policy, state.policy_params, state.norm,
+            returns = np.asarray(evaluate.policy_returns(eval_env, algo.policy, state.policy_params, state.norm,
                                                          jax.random.fold_in(key_eval, it), t.eval_episodes, False))
             row = metrics_row(state, m, returns, wall0 + time.time() - start, gridworld_reward_metrics(cfg, algo, state)[0])
             sink.write(row)
@@ -202,7 +217,7 @@ def gridworld_reward_metrics(cfg: Config, algo: Mairl, state) -> tuple[dict, np.
 
 def finalize(cfg: Config, algo: Mairl, state, sink: JsonlSink, key_eval) -> dict:
     """Final evaluation (stochastic and mean action), plots and summary.json."""
-    t, env, run_dir = cfg.train, algo.env, Path(cfg.run_dir)
+    t, env, run_dir = cfg.train, make_eval_env(cfg, algo.env), Path(cfg.run_dir)
     demos_key, k_sto, k_det = jax.random.split(jax.random.fold_in(key_eval, 10**6), 3)
     expert_ret, random_ret = reference_returns(cfg, env, None if cfg.env == "gridworld" else expert_demos(cfg, env), demos_key)
     ret = {}

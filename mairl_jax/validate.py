@@ -85,7 +85,7 @@ FIELDS: dict[str, tuple[Predicate, Any]] = {
     "demo_episodes": int_at_least(1),
     "demo_steps": int_at_least(1),
     "demo_seed": int_between(0, SEED_MAX),
-    "backend": one_of(("mjx", "generalized", "positional", "spring", "native")),
+    "backend": one_of(("auto", "mjx", "generalized", "positional", "spring", "native")),
     "policy.hidden": int_at_least(1),
     "policy.updates_per_iter": int_at_least(1),
     "policy.depth": int_at_least(0),

@@ -102,3 +102,21 @@ def test_model_mode_values_are_the_real_states():
     j = lambda d: model_objective(network_fns(pp, d, cp, norm, policy, dyn, disc), rollout, norm, carry0, spec)[0]
     other = dyn.init(jax.random.PRNGKey(42))
     np.testing.assert_allclose(j(dp), j(other), rtol=1e-5)
+
+
+def test_imagined_mode_keeps_the_gradient_where_the_state_is_clipped():
+    """Imagined states are clipped to the expert range in value only: with every prediction outside that range,
+    a reward of s' alone still gives the policy a gradient (a plain clip would make it exactly zero)."""
+    from mairl_jax.rollout import ReplayFns
+
+    policy, dyn, disc, pp, dp, cp, norm, rollout = _setup()
+    narrow = norm.replace(obs_lo=jnp.full((DO,), 50.0), obs_hi=jnp.full((DO,), 51.0))  # nothing lies inside
+    spec = PathwiseSpec(gamma=GAMMA, entropy_weight=0.0, imagined=True, truncation=T)
+
+    def objective(p):
+        base = network_fns(p, dp, cp, narrow, policy, dyn, disc)
+        fns = ReplayFns(act=base.act, next=base.next, f=lambda s, a, s2, term: jnp.sum(s2, -1))
+        return model_objective(fns, rollout, narrow, dyn.initial_carry((N,)), spec)[0]
+
+    grad = ravel_pytree(jax.grad(objective)(pp))[0]
+    assert float(jnp.abs(grad).max()) > 1e-6
