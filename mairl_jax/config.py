@@ -195,9 +195,10 @@ def preset_config(env: str, preset: str, **top) -> Config:
     cfg = Config(env=env, preset=preset, train=train, demo_episodes=50, demo_steps=1000,
                  policy=PolicyConfig(lr=1e-3, updates_per_iter=4),
                  dynamics=DynamicsConfig(lr=3e-4, updates_per_iter=10), disc=DiscConfig(updates_per_iter=2), **top)
-    if preset == "cpu":  # K_F = 5: same returns as 10 on pointmass, a third less time per iteration
+    if preset == "cpu":  # K_F = 5: same returns as 10 on pointmass, a third less time per iteration. 3000 iterations
+        # (2.4M env steps) take ~25 min on 2 cores with the native MuJoCo backend; its evaluations are cheap.
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(
-            train, num_envs=16, horizon=50, iterations=200, buffer_size=200_000, eval_episodes=4, iters_per_chunk=2),
+            train, num_envs=16, horizon=50, iterations=3000, buffer_size=200_000, eval_episodes=10, iters_per_chunk=20),
             dynamics=dataclasses.replace(cfg.dynamics, updates_per_iter=5))
     if preset == "tiny":
         cfg = dataclasses.replace(
