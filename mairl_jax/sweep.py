@@ -52,294 +52,23 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import itertools
-import json
-import math
 import os
-import shutil
-import signal
 import sys
-import time
 import warnings
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Sequence
 
 import numpy as np
 
-SWEEP_FORMAT = 1
-
-
-class SweepError(RuntimeError):
-    """A sweep cannot start or had to stop; the message is one line for the user."""
-
-
-# --------------------------------------------------------------------------------------------------------------
-# Multi-host start-up (before anything touches a JAX backend)
-# --------------------------------------------------------------------------------------------------------------
-
-def cluster_detected(environ=os.environ) -> str | None:
-    """The cluster kind if this process is one of several launched together, else None."""
-    if all(k in environ for k in ("SLURM_JOB_ID", "SLURM_STEP_NODELIST", "SLURM_NTASKS", "SLURM_PROCID",
-                                  "SLURM_LOCALID")) and int(environ["SLURM_NTASKS"]) > 1:
-        return "slurm"
-    if "OMPI_MCA_orte_hnp_uri" in environ and int(environ.get("OMPI_COMM_WORLD_SIZE", "1")) > 1:
-        return "ompi"
-    if environ.get("JAX_COORDINATOR_ADDRESS") and int(environ.get("JAX_NUM_PROCESSES", "1")) > 1:
-        return "env"
-    return None
-
-
-def maybe_initialize_distributed(environ=os.environ) -> bool:
-    """jax.distributed.initialize() when a cluster is detected (see the module docstring). Returns whether it ran."""
-    kind = cluster_detected(environ)
-    if kind is None:
-        return False
-    import jax
-
-    if kind == "env":  # jax reads the coordinator from the environment itself, but not the process count/id
-        if "JAX_PROCESS_ID" not in environ:
-            raise SweepError("JAX_COORDINATOR_ADDRESS and JAX_NUM_PROCESSES are set but JAX_PROCESS_ID is not")
-        jax.distributed.initialize(num_processes=int(environ["JAX_NUM_PROCESSES"]),
-                                   process_id=int(environ["JAX_PROCESS_ID"]))
-    else:  # SLURM and Open MPI are auto-detected by jax
-        jax.distributed.initialize()
-    return True
-
-
-# --------------------------------------------------------------------------------------------------------------
-# Arguments and the grid
-# --------------------------------------------------------------------------------------------------------------
-
-@dataclasses.dataclass(frozen=True)
-class SweepArgs:
-    seeds: int
-    grid: tuple[str, ...]
-    run_dir: str | None
-    devices: int | None
-    compile_cache: str | None  # None: <run dir>/.jax_cache unless JAX already has one; "off": none
-    cli_argv: tuple[str, ...]  # everything else, for cli.parse
-
-
-@dataclasses.dataclass(frozen=True)
-class GridPoint:
-    """One point of the grid: (dotted key, value as typed) pairs; `name` is its directory."""
-
-    overrides: tuple[tuple[str, str], ...] = ()
-
-    @property
-    def name(self) -> str:
-        return "__".join(f"{k}={v}" for k, v in self.overrides) or "base"
-
-    def argv(self) -> list[str]:
-        return [a for k, v in self.overrides for a in (f"--{k}", v)]
-
-
-def parse_args(argv: Sequence[str]) -> SweepArgs:
-    """Splits the sweep's own flags from the CLI's."""
-    p = argparse.ArgumentParser(prog="python -m mairl_jax.sweep", add_help=False)
-    p.add_argument("--seeds", type=int, default=None)
-    p.add_argument("--grid", action="append", default=[])
-    p.add_argument("--run-dir", "--run_dir", dest="run_dir", default=None)
-    p.add_argument("--devices", type=int, default=None)
-    p.add_argument("--compile-cache", "--compile_cache", dest="compile_cache", default=None)
-    p.add_argument("--seed", dest="single_seed", default=None)
-    known, rest = p.parse_known_args(list(argv))
-    if "-h" in rest or "--help" in rest:
-        print(__doc__ + "\nConfig flags: python -m mairl_jax.cli --help")
-        raise SystemExit(0)
-    if known.single_seed is not None:
-        raise SweepError("--seed is a single-run flag; a sweep takes --seeds N (seeds 0..N-1)")
-    if known.seeds is None or known.seeds < 1:
-        raise SweepError("--seeds N (N >= 1) is required")
-    if known.devices is not None and known.devices < 1:
-        raise SweepError(f"--devices must be >= 1, got {known.devices}")
-    return SweepArgs(known.seeds, tuple(known.grid), known.run_dir, known.devices, known.compile_cache, tuple(rest))
-
-
-def _check_key(key: str) -> None:
-    """Raises SweepError unless `key` is a dotted path to a (leaf) field of Config."""
-    from mairl_jax.config import Config
-
-    if key in ("seed", "run_dir", "env", "algo", "preset", "force_new"):
-        raise SweepError(f"--grid: '{key}' cannot be swept (seeds come from --seeds; run one sweep per {key})")
-    node = Config()
-    for part in key.split("."):
-        if not dataclasses.is_dataclass(node) or part not in {f.name for f in dataclasses.fields(node)}:
-            raise SweepError(f"--grid: unknown config key '{key}'")
-        node = getattr(node, part)
-    if dataclasses.is_dataclass(node):
-        raise SweepError(f"--grid: '{key}' is a section; name one of its fields ('{key}.<field>')")
-
-
-def grid_points(specs: Sequence[str]) -> list[GridPoint]:
-    """The Cartesian product of `key=v1,v2` specs, in the order given."""
-    axes, seen = [], set()
-    for spec in specs:
-        key, sep, values = spec.partition("=")
-        key = key.strip().lstrip("-")
-        vals = [v.strip() for v in values.split(",") if v.strip()]
-        if not sep or not key or not vals:
-            raise SweepError(f"--grid expects key=v1,v2 (e.g. train.entropy_weight=0.1,1.0), got '{spec}'")
-        if key in seen:
-            raise SweepError(f"--grid: key '{key}' given twice")
-        _check_key(key)
-        seen.add(key)
-        axes.append([(key, v) for v in dict.fromkeys(vals)])
-    return [GridPoint(tuple(combo)) for combo in itertools.product(*axes)]
-
-
-# --------------------------------------------------------------------------------------------------------------
-# The vmapped, sharded program
-# --------------------------------------------------------------------------------------------------------------
-
-def padded_count(seeds: int, devices: int) -> int:
-    """Smallest multiple of `devices` that is >= `seeds`."""
-    return -(-seeds // devices) * devices
-
-
-def seed_keys(seeds: Sequence[int]):
-    """(key_init [S, 2], key_eval [S, 2]) as numpy, derived exactly as runner.run derives them."""
-    import jax
-
-    pairs = [jax.random.split(jax.random.PRNGKey(int(s))) for s in seeds]
-    return np.stack([np.asarray(p[0]) for p in pairs]), np.stack([np.asarray(p[1]) for p in pairs])
-
-
-def local_rows(x) -> dict[int, np.ndarray]:
-    """{global seed index: host copy of that row} for the rows of a seed-sharded array held by this process."""
-    out = {}
-    for shard in x.addressable_shards:
-        start = (shard.index[0].start or 0) if shard.index else 0
-        data = np.asarray(shard.data)
-        for j in range(data.shape[0]):
-            out.setdefault(start + j, data[j])
-    return out
-
-
-class SeedSweep:
-    """One grid point's training program: the state of `num_seeds` (padded) seeds sharded over a 'seed' mesh.
-
-    algo: a trainer.Mairl (its cfg.seed and cfg.run_dir are not used); expert: Transitions [M].
-    """
-
-    def __init__(self, algo, expert, num_seeds: int, devices=None):
-        import jax
-        from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
-
-        self.algo = algo
-        devices = list(jax.devices() if devices is None else devices)
-        self.mesh = Mesh(np.asarray(devices), ("seed",))
-        self.num_devices = len(devices)
-        self.num_seeds = num_seeds
-        self.num_computed = padded_count(num_seeds, len(devices))
-        self.seed_sharding = NamedSharding(self.mesh, P("seed"))
-        self.replicated = NamedSharding(self.mesh, P())
-        self.expert = jax.tree.map(lambda x: self._global(np.asarray(x), self.replicated), expert)
-        k_init, k_eval = seed_keys(range(self.num_computed))
-        self.key_init = self._global(k_init, self.seed_sharding)
-        self.key_eval = self._global(k_eval, self.seed_sharding)
-        sh = self.seed_sharding
-        self.init = jax.jit(jax.vmap(algo.init, in_axes=(0, None)), out_shardings=sh)
-        self.chunk = jax.jit(jax.vmap(algo.make_chunk(), in_axes=(0, None)), out_shardings=(sh, sh),
-                             donate_argnums=0)
-        self.evaluate = jax.jit(jax.vmap(self._eval_one, in_axes=(0, 0, None)), out_shardings=sh)
-
-    @staticmethod
-    def _global(x: np.ndarray, sharding):
-        """A global array from a host array every process holds in full (works with several processes)."""
-        import jax
-
-        return jax.make_array_from_callback(x.shape, sharding, lambda idx: x[idx])
-
-    def _eval_one(self, state, key_eval, iteration):
-        """runner's per-chunk evaluation of one seed: returns [eval_episodes]."""
-        import jax
-        from mairl_jax import evaluate
-
-        algo = self.algo
-        act = evaluate.policy_act_fn(algo.policy, state.policy_params, state.norm, False)
-        return evaluate.episode_returns(algo.env, act, jax.random.fold_in(key_eval, iteration),
-                                        algo.cfg.train.eval_episodes)
-
-    def init_state(self):
-        """The vmapped initial state [S_pad, ...], sharded over the seed axis."""
-        return self.init(self.key_init, self.expert)
-
-    def step(self, state):
-        """One chunk of every seed: (state, metrics {name: [S_pad, iters_per_chunk]})."""
-        return self.chunk(state, self.expert)
-
-    def eval_returns(self, state, iteration: int):
-        """[S_pad, eval_episodes] episode returns of every seed (runner's key: fold_in(key_eval, iteration))."""
-        return self.evaluate(state, self.key_eval, iteration)
-
-    def local_seeds(self) -> list[int]:
-        """The real seeds whose rows this process holds, ascending."""
-        return sorted(k for k in local_rows(self.key_init) if k < self.num_seeds)
-
-    def seed_state(self, state, seed: int):
-        """Seed `seed`'s slice of the state, copied onto this process's first device (it must hold that row)."""
-        import jax
-
-        device = jax.local_devices()[0]
-
-        def row(x):
-            for shard in x.addressable_shards:
-                start = (shard.index[0].start or 0) if shard.index else 0
-                if start <= seed < start + shard.data.shape[0]:
-                    return jax.device_put(shard.data[seed - start], device)
-            raise KeyError(f"seed {seed} is not held by process {jax.process_index()}")
-
-        return jax.tree.map(row, state)
-
-    def seed_states(self, state) -> Iterator[tuple[int, Any]]:
-        """(seed, that seed's state) for this process's real seeds, one at a time (one seed on the host at once)."""
-        for k in self.local_seeds():
-            yield k, self.seed_state(state, k)
-
-
-# --------------------------------------------------------------------------------------------------------------
-# Aggregates
-# --------------------------------------------------------------------------------------------------------------
-
-def _numeric(v) -> bool:
-    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
-
-
-def aggregate(summaries: dict[int, dict]) -> dict[str, dict]:
-    """{metric: {mean, std, min, max, n, values}} for every numeric summary field (the seed itself excluded).
-
-    Statistics are over the finite values (std with ddof=0); `values` lists every seed in seed order, a
-    non-finite value as None.
-    """
-    seeds = sorted(summaries)
-    names = [k for k in dict.fromkeys(k for s in seeds for k in summaries[s])
-             if k != "seed" and any(_numeric(summaries[s].get(k)) for s in seeds)]
-    out = {}
-    for name in names:
-        vals = [summaries[s].get(name) for s in seeds]
-        vals = [float(v) if _numeric(v) else None for v in vals]
-        finite = np.asarray([v for v in vals if v is not None and math.isfinite(v)], np.float64)
-        stats = ({"mean": float(finite.mean()), "std": float(finite.std()), "min": float(finite.min()),
-                  "max": float(finite.max())} if finite.size else
-                 {"mean": None, "std": None, "min": None, "max": None})
-        out[name] = {**stats, "n": int(finite.size),
-                     "values": [v if v is not None and math.isfinite(v) else None for v in vals]}
-    return out
+from mairl_jax.sweep_args import (GridPoint, SweepArgs, SweepError, cluster_detected,  # noqa: F401  (re-exported)
+                                  grid_points, maybe_initialize_distributed, parse_args)
+from mairl_jax.sweep_program import SeedSweep, local_rows, padded_count, seed_keys  # noqa: F401  (re-exported)
+from mairl_jax.sweep_results import SWEEP_FORMAT, aggregate, write_point_results  # noqa: F401  (re-exported)
 
 
 # --------------------------------------------------------------------------------------------------------------
 # The host loop of one grid point
 # --------------------------------------------------------------------------------------------------------------
-
-class _Stop:
-    """Set by SIGTERM/SIGINT; the loop checkpoints and exits at the next chunk boundary."""
-
-    requested = False
-
-    def __call__(self, signum, frame):
-        self.requested = True
-
 
 def _log(msg: str) -> None:
     import jax
@@ -385,47 +114,24 @@ def enable_compile_cache(args: SweepArgs) -> str | None:
     return path
 
 
-def _prepare_point_dir(cfg, args: SweepArgs, point: GridPoint, num_computed: int, multi: bool) -> Path:
-    from mairl_jax import checkpoint as ckpt
-    from mairl_jax.config import to_dict
+def prepare_point_dir(cfg, args: SweepArgs, point: GridPoint, num_computed: int, multi: bool) -> Path:
+    """loop.prepare_dir of the grid point: config.json = the seed-independent config + the sweep's seeds."""
+    import jax
 
-    point_dir = Path(cfg.run_dir)
-    point_dir.mkdir(parents=True, exist_ok=True)
-    if cfg.force_new and not multi:
-        shutil.rmtree(point_dir / "checkpoints", ignore_errors=True)
-        for name in ("config.json", "sweep.json", "learning_curves.png"):
-            (point_dir / name).unlink(missing_ok=True)
+    from mairl_jax.config import to_dict
+    from mairl_jax.loop import prepare_dir
+
     as_dict = to_dict(dataclasses.replace(cfg, force_new=False))
     as_dict.pop("seed")
     record = {"sweep": {"seeds": args.seeds, "computed_seeds": num_computed,
                         "grid_point": dict(point.overrides)}, "config": as_dict}
-    ckpt.check_config(point_dir, record)
+    return prepare_dir(cfg.run_dir, record, cfg.force_new and not multi, ("sweep.json", "learning_curves.png"),
+                       write=jax.process_index() == 0)
+
+
+def _devices(args: SweepArgs, multi: bool) -> list:
     import jax
 
-    if jax.process_index() == 0:
-        ckpt.write_config(point_dir, record)
-    return point_dir
-
-
-def run_point(args: SweepArgs, point: GridPoint) -> dict | None:
-    """Trains (or resumes) every seed of one grid point; returns sweep.json's content (None off process 0)."""
-    import jax
-
-    from mairl_jax import checkpoint as ckpt
-    from mairl_jax import data, plots
-    from mairl_jax.logging import JsonlSink, Progress, read_jsonl
-    from mairl_jax import runner
-    from mairl_jax.runner import expert_demos, finalize, make_env, prepare_run_dir
-    from mairl_jax.trainer import Mairl
-
-    cfg = point_config(args, point)
-    t = cfg.train
-    if cfg.algo != "mairl":
-        raise SweepError(f"the sweep runs --algo mairl only (got {cfg.algo}); run baselines with mairl_jax.cli")
-    if t.iterations % t.iters_per_chunk:
-        raise SweepError(f"train.iterations ({t.iterations}) must be a multiple of train.iters_per_chunk "
-                         f"({t.iters_per_chunk})")
-    multi = jax.process_count() > 1
     if args.devices is not None and multi:
         raise SweepError("--devices is for a single process; with several processes the mesh spans all devices")
     devices = jax.devices()
@@ -433,130 +139,106 @@ def run_point(args: SweepArgs, point: GridPoint) -> dict | None:
         if args.devices > len(devices):
             raise SweepError(f"--devices {args.devices}: only {len(devices)} devices")
         devices = devices[:args.devices]
+    return devices
+
+
+def run_point(args: SweepArgs, point: GridPoint) -> dict | None:
+    """Trains (or resumes) every seed of one grid point through loop.drive; returns sweep.json's content (None
+    off process 0). Seed k's rows, halt check and final files are loop's (metrics_row, halt_reason, finalize)."""
+    import jax
+
+    from mairl_jax import loop
+    from mairl_jax.baselines.dispatch import harness_for
+    from mairl_jax.inputs import load_expert
+    from mairl_jax.logging import Progress
+
+    cfg = point_config(args, point)
+    t = cfg.train
+    loop.check_schedule(cfg, SweepError)
+    multi = jax.process_count() > 1
+    devices = _devices(args, multi)
     num_computed = padded_count(args.seeds, len(devices))
-    point_dir = _prepare_point_dir(cfg, args, point, num_computed, multi)
+    point_dir = prepare_point_dir(cfg, args, point, num_computed, multi)
+    env, demos, expert = load_expert(cfg, point_dir if jax.process_index() == 0 else None)
+    harness = harness_for(cfg, env, demos, expert)
+    if harness.program is None:
+        raise SweepError(f"--algo {cfg.algo} has no vmappable program (sweepable: mairl, mgail); run it with "
+                         "mairl_jax.cli")
     _log(f"== {point.name}: {args.seeds} seeds on {len(devices)} {devices[0].platform} device(s)"
          f" in {jax.process_count()} process(es) -> {point_dir}")
     if num_computed > args.seeds:
         _log(f"padding {args.seeds} seeds to {num_computed} (a multiple of {len(devices)} devices): seeds "
              f"{args.seeds}..{num_computed - 1} are computed and dropped")
-
-    env = make_env(cfg)
-    demos = expert_demos(cfg, env)
-    if cfg.env == "gridworld" and jax.process_index() == 0:
-        data.save(point_dir / "demos.npz", demos)
-    algo = Mairl(cfg, env)
-    program = SeedSweep(algo, data.to_transitions(demos), args.seeds, devices)
+    program = SeedSweep(None, None, args.seeds, devices, harness=harness)
     local = program.local_seeds()
     seed_cfgs = {k: dataclasses.replace(cfg, seed=k, run_dir=str(point_dir / f"seed_{k}")) for k in local}
     for c in seed_cfgs.values():
-        prepare_run_dir(c)
+        loop.prepare_run_dir(c)
 
-    # The per-chunk GridWorld reward recovery of runner's rows (absent in older runners).
-    reward_metrics = getattr(runner, "gridworld_reward_metrics", None) if cfg.env == "gridworld" else None
-    state = program.init_state()
-    store, restored = None, None
+    state, store, restored = program.init_state(), None, False
     if multi:
         warnings.warn("several processes: the sweep writes no checkpoints (single-process only)", stacklevel=2)
     else:
-        store = ckpt.CheckpointStore(point_dir / "checkpoints", max_to_keep=t.keep_checkpoints)
-        restored = store.restore_latest(state)
-        if restored is not None:
-            state = restored[1]
-            _log(f"resumed from iteration {_iteration(state)} ({point_dir / 'checkpoints'})")
+        state, store, restored = loop.restore(point_dir, t.keep_checkpoints, state, _iteration)
     start_it = _iteration(state)
-    sinks = {k: JsonlSink(Path(c.run_dir) / "metrics.jsonl", start_it if restored else None)
-             for k, c in seed_cfgs.items()}
-    wall0 = {k: (s.rows[-1]["wall_s"] if s.rows else 0.0) for k, s in sinks.items()}
+    sinks = {k: loop.open_sink(c.run_dir, start_it if restored else None) for k, c in seed_cfgs.items()}
     halted: dict[int, int] = {}
-    stop = _Stop()
-    old = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGINT)}
-    progress, start, n_chunks = Progress(t.iterations, start_it), time.time(), 0
+    progress = Progress(t.iterations, start_it)
+    with_reward = loop.recovers_reward(env, harness)
+
+    def on_chunk(state, m, it, elapsed):
+        returns = local_rows(program.eval_returns(state, it))
+        m_rows = {name: local_rows(v) for name, v in m.items()}
+        steps = local_rows(state.env_steps)
+        streak = local_rows(harness.nonfinite_streak(state)) if harness.nonfinite_streak is not None else {}
+        now = elapsed()
+        for k in local:
+            extra = loop.reward_metrics(seed_cfgs[k], env, harness, program.seed_state(state, k))[0] \
+                if with_reward else {}
+            sink, wall0 = sinks[k]
+            sink.write(loop.metrics_row(it, steps[k], {name: v[k] for name, v in m_rows.items()}, returns[k],
+                                        wall0 + now, extra))
+            reason = loop.halt_reason(t, int(streak[k])) if streak else None
+            if reason is not None and k not in halted:
+                halted[k] = it
+                print(f"warning: seed {k}: {reason} at iteration {it}; it keeps training with the others and is "
+                      "listed under 'halted'", flush=True)
+        means = _seed_stats({k: float(r.mean()) for k, r in returns.items()}, args.seeds, multi)
+        shown = {"return_mean": means[0], "return_min": means[1], "return_max": means[2]}
+        for name in ("disc_loss", "dyn_loss", "model_err"):
+            if name in m_rows:
+                shown[name] = float(np.mean([m_rows[name][k][-1] for k in local]))
+        if jax.process_index() == 0:
+            progress.update(it, shown)
+        return means[0]
+
+    save = None if store is None else (lambda it, s, score: loop.save_checkpoint(store, it, s, score))
     try:
-        while _iteration(state) < t.iterations:
-            state, m = program.step(state)
-            n_chunks += 1
-            it = _iteration(state)
-            returns = local_rows(program.eval_returns(state, it))
-            m_rows = {name: local_rows(v) for name, v in m.items()}
-            views = _reward_views(state, local) if reward_metrics is not None else {}
-            steps, streak = local_rows(state.env_steps), local_rows(state.nonfinite_streak)
-            now = time.time() - start
-            for k in local:
-                row = {"iteration": it, "env_steps": int(steps[k]), "wall_s": wall0[k] + now,
-                       "return_mean": float(returns[k].mean()),
-                       **{name: float(v[k][-1]) for name, v in m_rows.items()},
-                       **(reward_metrics(seed_cfgs[k], algo, views[k])[0] if views else {})}
-                sinks[k].write(row)
-                if int(streak[k]) >= t.max_nonfinite and k not in halted:
-                    halted[k] = it
-                    print(f"warning: seed {k}: {int(streak[k])} non-finite policy updates in a row at iteration "
-                          f"{it}; it keeps training with the others and is listed under 'halted'", flush=True)
-            means = _seed_stats({k: float(r.mean()) for k, r in returns.items()}, args.seeds, multi)
-            progress_metrics = {"return_mean": means[0], "return_min": means[1], "return_max": means[2]}
-            for name in ("disc_loss", "dyn_loss", "model_err"):
-                if name in m_rows:
-                    progress_metrics[name] = float(np.mean([m_rows[name][k][-1] for k in local]))
-            if jax.process_index() == 0:
-                progress.update(it, progress_metrics)
-            out_of_time = runner.budget_spent(t, time.time() - start, it)
-            if store is not None and (stop.requested or out_of_time or n_chunks % t.checkpoint_every == 0
-                                      or it >= t.iterations):
-                store.save(it, state, metrics={"return_mean": means[0]}, score=means[0])
-            if stop.requested:
-                raise KeyboardInterrupt
-            if out_of_time:
-                break
+        state, train_wall = loop.drive(t, state, program.step, _iteration, on_chunk, save,
+                                       loop.compiling_message(cfg) if jax.process_index() == 0 else "")
     finally:
-        for s, h in old.items():
-            signal.signal(s, h)
         if store is not None:
             store.close()
-    train_wall = time.time() - start
+        for sink, _ in sinks.values():
+            sink.close()
 
     key_eval = dict(zip(range(program.num_computed), seed_keys(range(program.num_computed))[1]))
     for k, seed_state in program.seed_states(state):
-        finalize(seed_cfgs[k], Mairl(seed_cfgs[k], env), seed_state, sinks[k], jax.numpy.asarray(key_eval[k]))
+        loop.finalize(seed_cfgs[k], env, demos, seed_state, harness, sinks[k][0].rows, jax.numpy.asarray(key_eval[k]))
     if multi:
         from jax.experimental import multihost_utils
 
         multihost_utils.sync_global_devices(f"mairl_sweep_finalized_{point.name}")
     if jax.process_index() != 0:
         return None
-    summaries, curves, missing = {}, {}, []
-    for k in range(args.seeds):
-        path = point_dir / f"seed_{k}" / "summary.json"
-        if not path.exists():
-            missing.append(k)
-            continue
-        summaries[k] = json.loads(path.read_text())
-        rows = read_jsonl(path.parent / "metrics.jsonl")
-        curves[k] = {int(r["iteration"]): r.get("return_mean", math.nan) for r in rows}
-    xs = sorted(set().union(*curves.values())) if curves else []
-    band = np.asarray([[curves[k].get(x, math.nan) for x in xs] for k in sorted(curves)], np.float64)
-    plots.seed_band({f"{cfg.algo} {point.name}": band}, xs, point_dir / "learning_curves.png", ylabel="return_mean")
-    result = {
-        "format": SWEEP_FORMAT, "env": cfg.env, "algo": cfg.algo, "grid_point": point.name,
+    record = {
+        "env": cfg.env, "algo": cfg.algo, "grid_point": point.name,
         "overrides": dict(point.overrides), "seeds": list(range(args.seeds)), "computed_seeds": program.num_computed,
         "padded_seeds": list(range(args.seeds, program.num_computed)), "devices": program.num_devices,
         "processes": jax.process_count(), "iterations": _iteration(state), "train_wall_s": train_wall,
         "resumed_from": start_it if restored else None, "halted": {str(k): v for k, v in sorted(halted.items())},
-        "missing_seeds": missing, "metrics": aggregate(summaries),
-        "state_digests": {str(k): s.get("state_digest") for k, s in sorted(summaries.items())},
     }
-    (point_dir / "sweep.json").write_text(json.dumps(result, indent=2) + "\n")
-    return result
-
-
-def _reward_views(state, seeds) -> dict[int, Any]:
-    """{seed: an object with that seed's disc_ema and norm} (all runner.gridworld_reward_metrics reads)."""
-    import types
-
-    import jax
-
-    leaves, treedef = jax.tree_util.tree_flatten({"disc_ema": state.disc_ema, "norm": state.norm})
-    rows = [local_rows(leaf) for leaf in leaves]
-    return {k: types.SimpleNamespace(**jax.tree_util.tree_unflatten(treedef, [r[k] for r in rows])) for k in seeds}
+    return write_point_results(point_dir, record, args.seeds, f"{cfg.algo} {point.name}")
 
 
 def _iteration(state) -> int:

@@ -87,7 +87,7 @@ class Bc:
 def harness(cfg: Config, env: Env, expert: Transitions) -> Harness:
     algo = Bc(cfg, env)
     return Harness(
-        title="BC", init=lambda k: algo.init(k, expert), chunk=bind_data(algo.make_chunk(), expert),
+        title="BC", init=jax.jit(lambda k: algo.init(k, expert)), chunk=bind_data(algo.make_chunk(), expert),
         act_fn=lambda s, det: evaluate.policy_act_fn(algo.policy, s.policy_params, s.norm, det),
         curve_keys=("return_mean", "bc_nll"))
 

@@ -275,7 +275,7 @@ class AdversarialPpo:
 
 def adversarial_harness(cfg: Config, env: Env, expert: Transitions, critic, title: str, ppo_settings: dict,
                         disc_data=None) -> Harness:
-    """Harness of an adversarial-PPO method (GAIL, AIRL, GAN-GCL) for dispatch.run_loop.
+    """Harness of an adversarial-PPO method (GAIL, AIRL, GAN-GCL) for the host loop (loop.train).
 
     expert: transitions [M] (the normaliser); disc_data: what critic.loss takes as expert data (default: expert).
     """
@@ -284,16 +284,19 @@ def adversarial_harness(cfg: Config, env: Env, expert: Transitions, critic, titl
     spec = env.spec
     learned = None
     if critic.recovers_reward:
-        learned = lambda s: critic.learned_reward(s.disc_ema, s.ppo.norm, spec.obs_dim, spec.act_dim)
+        import numpy as np  # float64 [S, A], as the reward recovery has always been computed for the baselines
+
+        learned = lambda s: np.asarray(critic.learned_reward(s.disc_ema, s.ppo.norm, spec.obs_dim, spec.act_dim),
+                                       np.float64)
     chunk = bind_data(algo.make_chunk(), expert if disc_data is None else disc_data)
     return Harness(
-        title=title, init=lambda k: algo.init(k, expert), chunk=chunk,
+        title=title, init=jax.jit(lambda k: algo.init(k, expert)), chunk=chunk,
         act_fn=lambda s, det: evaluate.policy_act_fn(policy, s.ppo.policy_params, s.ppo.norm, det),
         learned_reward=learned, curve_keys=("return_mean", "disc_loss", "ppo_reward", "ppo_entropy"))
 
 
 def harness(cfg: Config, env: Env, expert: Transitions) -> Harness:
-    """GAIL or AIRL (by cfg.algo) for dispatch.run_loop."""
+    """GAIL or AIRL (by cfg.algo) for the host loop (loop.train)."""
     settings = PPO_SETTINGS.get((cfg.algo, cfg.env), {})
     policy = Policy(cfg.policy, env.spec.act_dim, env.spec.discrete)
     if cfg.algo == "gail":

@@ -11,11 +11,12 @@ from __future__ import annotations
 import dataclasses
 import functools
 
+import jax
 
-from mairl_jax import evaluate
-from mairl_jax.baselines.dispatch import Harness, bind_data, run_loop, start
+from mairl_jax.baselines.dispatch import Harness, run_loop, start
 from mairl_jax.baselines.gail import GailDiscriminator, gail_loss
 from mairl_jax.config import Config
+from mairl_jax.runner import trainer_harness
 from mairl_jax.state import TrainState
 from mairl_jax.trainer import Mairl
 from mairl_jax.types import Transitions
@@ -43,12 +44,10 @@ class Mgail(Mairl):
 
 
 def harness(cfg: Config, env, expert: Transitions) -> Harness:
+    """MAIRL's trainer harness (non-finite halt, eval env, sweep program) without reward recovery."""
     algo = Mgail(cfg, env)
-    return Harness(
-        title="MGAIL", init=lambda k: algo.init(k, expert), chunk=bind_data(algo.make_chunk(), expert),
-        act_fn=lambda s, det: evaluate.policy_act_fn(algo.policy, s.policy_params, s.norm, det),
-        curve_keys=("return_mean", "disc_loss", "dyn_loss", "model_err"),
-        extra_summary=lambda s: {"gradient": cfg.train.gradient, "nonfinite_updates": int(s.nonfinite)})
+    h = trainer_harness(cfg, algo, expert, "MGAIL", learns_reward=False)
+    return dataclasses.replace(h, init=jax.jit(lambda k: algo.init(k, expert)))  # the expert as constants, as before
 
 
 def run(cfg: Config) -> dict:

@@ -64,5 +64,5 @@ def run(cfg: Config) -> dict:
     sink.write({"iteration": iters, "env_steps": 0, "wall_s": wall, "return_mean": float(np.mean(returns))})
     num_a = env.spec.act_dim
     h = Harness(title=cfg.algo, init=None, chunk=None, act_fn=_act_fn,
-                learned_reward=lambda s: np.broadcast_to(np.asarray(s.reward)[:, None], (s.reward.shape[0], num_a)))
+                learned_reward=lambda s: np.broadcast_to(np.asarray(s.reward, np.float64)[:, None], (s.reward.shape[0], num_a)))
     return finalize(cfg, env, demos, state, h, sink.rows, key_eval)

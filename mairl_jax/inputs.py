@@ -1,0 +1,86 @@
+"""What a run trains on: the env of a config, its evaluation env, the expert demonstrations and reference returns.
+
+Shared by every algorithm (runner, baselines, sweep); no training here.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from envs import registry
+from mairl_jax import data, evaluate
+from mairl_jax.config import Config
+
+EXPERTS_DIR = Path(__file__).resolve().parent.parent / "experiments" / "experts"
+
+
+def make_env(cfg: Config):
+    """The env of a config."""
+    if cfg.env == "gridworld":
+        return registry.make("gridworld", reward_map=cfg.reward_map, episode_length=cfg.demo_steps)
+    return registry.make(cfg.env, backend=physics_backend(cfg), differentiable=cfg.train.gradient == "sim")
+
+
+def make_eval_env(cfg: Config, env):
+    """The env policies are scored on: `env` itself, except in `sim` mode, whose differentiable env runs MJX with
+    one solver iteration; the demos and the expert's return come from the env's normal solver, so evaluate there."""
+    if cfg.train.gradient != "sim":
+        return env
+    return make_env(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, gradient="model")))
+
+
+def physics_backend(cfg: Config) -> str:
+    """cfg.backend, with `auto` resolved: native MuJoCo on a CPU unless the sim gradient mode needs MJX."""
+    if cfg.backend != "auto":
+        return cfg.backend
+    return "mjx" if cfg.train.gradient == "sim" or jax.default_backend() != "cpu" else "native"
+
+
+def expert_demos(cfg: Config, env) -> data.Demonstrations:
+    """Demonstrations: cfg.demos if given; GridWorld generates them from the soft-VI expert (seeded)."""
+    spec = env.spec
+    if cfg.demos is None and cfg.env == "gridworld":
+        from envs import gridworld as gw
+        episodes = gw.sample_episodes(gw.expert_policy(env, cfg.train.gamma), env, cfg.demo_seed,
+                                      cfg.demo_episodes, cfg.demo_steps)
+        return data.from_episodes("gridworld", episodes)
+    if cfg.demos is None and hasattr(env, "generate_demos"):  # envs with a built-in expert generate their demos
+        return env.generate_demos(cfg.demo_seed, cfg.demo_episodes)
+    path = cfg.demos or EXPERTS_DIR / f"{cfg.env}.npz"
+    if cfg.demos is None and not path.exists():
+        raise ValueError(f"no demonstrations for {cfg.env} at {path}: run `make expert ENV={cfg.env}` "
+                         "(GPU recommended) or pass --demos FILE")
+    demos = data.load(path, obs_dim=spec.obs_dim, act_dim=spec.act_dim, env=cfg.env, discrete=spec.discrete)
+    if demos.num_episodes > cfg.demo_episodes:
+        demos = data.from_episodes(demos.env, [(*demos.episode(i), bool(demos.terminated[i]))
+                                               for i in range(cfg.demo_episodes)])
+    return demos
+
+
+def load_expert(cfg: Config, out_dir: Path | None):
+    """(env, demos, expert transitions [M]); GridWorld's generated demos are also written to out_dir/demos.npz."""
+    env = make_env(cfg)
+    demos = expert_demos(cfg, env)
+    if cfg.env == "gridworld" and out_dir is not None:
+        data.save(Path(out_dir) / "demos.npz", demos)
+    return env, demos, data.to_transitions(demos)
+
+
+def reference_returns(cfg: Config, env, demos: data.Demonstrations, key) -> tuple[float, float]:
+    """(expert_return, random_return) on the same evaluator as the policy (GridWorld) or from the expert's meta."""
+    rand = float(np.mean(evaluate.random_returns(env, key, cfg.train.eval_episodes)))
+    if cfg.env == "gridworld":
+        from envs import gridworld as gw
+        act = evaluate.tabular_act_fn(gw.expert_policy(env, cfg.train.gamma))
+        return float(np.mean(evaluate.episode_returns(env, act, key, cfg.train.eval_episodes))), rand
+    if hasattr(env, "expert_act_fn"):
+        return float(np.mean(evaluate.episode_returns(env, env.expert_act_fn(), key, cfg.train.eval_episodes))), rand
+    meta = EXPERTS_DIR / f"{cfg.env}_meta.json"
+    if meta.exists():
+        m = json.loads(meta.read_text())  # written by experiments/train_expert{,_cpu}.py
+        return float(m["expert_return"]["mean"]), float(m["random_return"]["mean"])
+    return float(np.mean(demos.returns())), rand
