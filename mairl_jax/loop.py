@@ -80,22 +80,24 @@ class Harness:
     def scoring_env(self, env):
         return env if self.eval_env is None else self.eval_env
 
-    def _jitted(self, key: tuple, make: Callable) -> Callable:
-        """A jitted function cached on this harness (one compile per harness, shared by every seed of a sweep)."""
-        cache = self.__dict__.setdefault("_cache", {})
+    def _jitted(self, env, key: tuple, make: Callable) -> Callable:
+        """A jitted function of env cached on this harness (one compile per harness and env, shared by every seed
+        of a sweep; the state is an argument, not a constant)."""
+        cache = self.__dict__.setdefault("_cache", {})  # frozen dataclass: the cache lives in the instance dict
+        key = (id(env), *key)
         if key not in cache:
-            cache[key] = jax.jit(make())
-        return cache[key]
+            cache[key] = (env, jax.jit(make()))  # env kept alive so that id(env) stays unique
+        return cache[key][1]
 
     def returns(self, env, state, key, episodes: int, deterministic: bool):
         """evaluate.episode_returns [episodes] of the state's policy on env."""
-        fn = self._jitted((id(env), episodes, deterministic, "returns"), lambda: lambda s, k: evaluate.episode_returns(
+        fn = self._jitted(env, (episodes, deterministic, "returns"), lambda: lambda s, k: evaluate.episode_returns(
             env, self.act_fn(s, deterministic), k, episodes))
         return fn(state, key)
 
     def episode(self, env, state, key):
         """One mean-action episode's env states [episode_length, ...] (for brax's html viewer)."""
-        fn = self._jitted((id(env), "episode"), lambda: lambda s, k: evaluate.record_episode(
+        fn = self._jitted(env, ("episode",), lambda: lambda s, k: evaluate.record_episode(
             env, self.act_fn(s, True), k))
         return fn(state, key)
 

@@ -7,6 +7,8 @@ The names of the env/data set-up (`inputs`) and of the loop (`loop`) are re-expo
 """
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 
 from mairl_jax import evaluate
@@ -45,16 +47,15 @@ def harness(cfg: Config, env, expert) -> Harness:
     return trainer_harness(cfg, Mairl(cfg, env), expert, f"MAIRL({cfg.reward_input})")
 
 
-def gridworld_reward_metrics(cfg: Config, algo: Mairl, state) -> tuple[dict, object]:
-    """({reward_pearson, reward_epic} of the EMA reward vs the true map, learned g [S, A]) where measured."""
-    return reward_metrics(cfg, algo.env, trainer_harness(cfg, algo, None, "MAIRL"), state)
+_HARNESSES: dict = {}  # finalize's harness per (env, config but seed and run dir): one compile for all seeds
 
 
 def finalize(cfg: Config, algo: Mairl, state, sink: JsonlSink, key_eval) -> dict:
-    """loop.finalize of a MAIRL state (kept for experiments/bench_sweep.py)."""
-    demos = expert_demos(cfg, algo.env)
-    return _finalize(cfg, algo.env, demos, state, trainer_harness(cfg, algo, None, f"MAIRL({cfg.reward_input})"),
-                     sink.rows, key_eval)
+    """loop.finalize of a MAIRL state (for experiments/bench_sweep.py; runs and sweeps call loop.finalize)."""
+    key = (id(algo.env), dataclasses.replace(cfg, seed=0, run_dir=None))
+    if key not in _HARNESSES:
+        _HARNESSES[key] = (algo.env, trainer_harness(cfg, algo, None, f"MAIRL({cfg.reward_input})"))
+    return _finalize(cfg, algo.env, expert_demos(cfg, algo.env), state, _HARNESSES[key][1], sink.rows, key_eval)
 
 
 def run(cfg: Config) -> dict:

@@ -2,18 +2,20 @@
 
 Every other flag is a flag of `python -m mairl_jax.cli` (`--preset tiny`, `--train.iterations 20`, ...).
 
-Seeds are one vmapped axis of ONE jitted training program per grid point:
+Seeds are one vmapped axis of ONE jitted training program per grid point. The algorithm is its
+`loop.Harness` (`dispatch.harness_for`: mairl, or mgail; any Harness with a vmappable `program`), and the host
+loop is `loop.drive` with loop's rows, halt check, checkpoints, budget, signals and per-seed `loop.finalize`:
 
-* seed k uses exactly the keys of a single run: `key_init, key_eval = split(PRNGKey(k))` (runner.run). The
+* seed k uses exactly the keys of a single run: `key_init, key_eval = split(PRNGKey(k))` (loop.train). The
   initial state is bitwise that of `python -m mairl_jax.cli --seed k`; after training it is NOT bitwise equal
   (so neither is summary.json's state_digest): XLA compiles the batched program differently (measured on CPU:
   optax Adam's update is 1 ulp off under vmap, sharded or not), and Adam amplifies such noise in parameters
   whose true gradient is zero (softmax-invariant biases). What tests/test_sweep.py checks instead: the
   collected data (replay buffer, env states, PRNG keys, counters) stays bitwise equal, and the learned policy,
   reward and model agree within float tolerance. Two sweeps on the same devices are bitwise equal, padded or not.
-* the state is `vmap(algo.init)` and the chunk `jit(vmap(algo.make_chunk()))`, with the seed axis (the
-  leading axis of every state leaf) sharded over the devices of a 1-D Mesh named 'seed'
-  (`NamedSharding(mesh, P('seed'))`); the expert data is replicated. No pmap.
+* the state is `vmap(program.init)` and the chunk `jit(vmap(program.chunk))` (sweep_program.SeedSweep), with
+  the seed axis (the leading axis of every state leaf) sharded over the devices of a 1-D Mesh named 'seed'
+  (`NamedSharding(mesh, P('seed'))`); the program's data (the expert) is replicated. No pmap.
 * a seed count that is not a multiple of the device count is PADDED: seeds S..S_pad-1 are computed with the
   others (they are ordinary seeds, so the real seeds are unaffected) and dropped; the log says which.
 * `--devices N` uses only the first N devices (single process); default all of them.
@@ -33,13 +35,15 @@ Files, per grid point `DIR/<point>/` (`<point>` is `base` without --grid, else `
     demos.npz            GridWorld: the generated demonstrations (one copy for all seeds)
     seed_<k>/            a single run's files: config.json (with seed k), metrics.jsonl, summary.json
                          (state_digest included), learning_curve.png (+ reward_heatmaps.png on GridWorld),
-                         written by runner.finalize on seed k's slice of the state
+                         written by loop.finalize on seed k's slice of the state
     sweep.json           mean, std (population, ddof=0), min, max and per-seed values of every numeric summary
                          metric (over the finite values; a non-finite value is listed as null), digests, timing
     learning_curves.png  return_mean over iterations: mean and min-max band over seeds (plots.seed_band)
 
 A seed whose policy updates stay non-finite for train.max_nonfinite iterations does not stop the sweep (a
 single run would halt): it is reported once on the console and listed under `halted` in sweep.json.
+SIGTERM/SIGINT checkpoint the vmapped state and exit 130; train.max_minutes stops at a chunk boundary and
+finalizes every seed (both from loop.drive, as for a single run).
 
 Multi-host: jax.distributed.initialize() is called only when a cluster is detected from the environment
 (SLURM with SLURM_NTASKS > 1, Open MPI's mpirun, or JAX_COORDINATOR_ADDRESS with JAX_NUM_PROCESSES and
