@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import time
 
 import jax
@@ -24,8 +25,10 @@ from mairl_jax.runner import expert_demos, make_env
 from mairl_jax.trainer import Mairl
 
 
-def pure_sim_steps_per_s(env, num_envs: int, horizon: int, reps: int = 5) -> float:
-    """Env steps/s of random-action rollouts [horizon, num_envs], after compile."""
+def pure_sim_steps_per_s(env, num_envs: int, horizon: int, reps: int = 5, min_s: float = 3.0) -> tuple[float, float]:
+    """(wall-clock, process-CPU-time) env steps/s of random-action rollouts [horizon, num_envs], after compile.
+    The CPU-time rate is the robust one when other jobs share the cores (it counts all threads of this process,
+    so on an idle multi-core machine it is below the wall-clock rate)."""
     act_fn = evaluate.random_act_fn(env.spec)
 
     @jax.jit
@@ -38,15 +41,19 @@ def pure_sim_steps_per_s(env, num_envs: int, horizon: int, reps: int = 5) -> flo
     states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), num_envs))
     states, r = roll(states, jax.random.PRNGKey(1))
     jax.block_until_ready(r)
-    t0 = time.time()
-    for i in range(reps):
+    t0, c0 = time.time(), time.process_time()
+    i = 0
+    while i < reps or time.time() - t0 < min_s:  # at least `reps` rollouts and min_s seconds
         states, r = roll(states, jax.random.PRNGKey(2 + i))
-    jax.block_until_ready(r)
-    return reps * num_envs * horizon / (time.time() - t0)
+        jax.block_until_ready(r)
+        i += 1
+    n = i * num_envs * horizon
+    return n / (time.time() - t0), n / (time.process_time() - c0)
 
 
-def train_steps_per_s(cfg, env, chunks: int) -> tuple[float, float]:
-    """(env steps/s of the training chunk after compile, compile+first chunk seconds)."""
+def train_steps_per_s(cfg, env, chunks: int) -> tuple[float, float, float]:
+    """(env steps/s of the training chunk after compile, the same per process CPU second, compile+first chunk
+    seconds)."""
     expert = data.to_transitions(expert_demos(cfg, env))
     algo = Mairl(cfg, env)
     state = algo.init(jax.random.PRNGKey(cfg.seed), expert)
@@ -55,12 +62,13 @@ def train_steps_per_s(cfg, env, chunks: int) -> tuple[float, float]:
     state, _ = chunk(state, expert)
     jax.block_until_ready(state)
     first = time.time() - t0
-    t0 = time.time()
+    t0, c0 = time.time(), time.process_time()
     for _ in range(chunks):
         state, _ = chunk(state, expert)
     jax.block_until_ready(state)
     t = cfg.train
-    return chunks * t.iters_per_chunk * t.num_envs * t.horizon / (time.time() - t0), first
+    n = chunks * t.iters_per_chunk * t.num_envs * t.horizon
+    return n / (time.time() - t0), n / (time.process_time() - c0), first
 
 
 def main() -> None:
@@ -75,11 +83,13 @@ def main() -> None:
         cfg = dataclasses.replace(cfg, backend=args.backend)
     env = make_env(cfg)
     t = cfg.train
-    sim = pure_sim_steps_per_s(env, t.num_envs, t.horizon)
-    train, first = train_steps_per_s(cfg, env, args.chunks)
+    sim, sim_cpu = pure_sim_steps_per_s(env, t.num_envs, t.horizon)
+    train, train_cpu, first = train_steps_per_s(cfg, env, args.chunks)
     rec = {"env": cfg.env, "backend": cfg.backend, "gradient": t.gradient, "num_envs": t.num_envs, "horizon": t.horizon,
            "device": str(jax.devices()[0].device_kind), "pure_sim_steps_per_s": sim, "train_steps_per_s": train,
-           "throughput_ratio": train / sim, "compile_and_first_chunk_s": first}
+           "throughput_ratio": train / sim, "compile_and_first_chunk_s": first,
+           "pure_sim_steps_per_cpu_s": sim_cpu, "train_steps_per_cpu_s": train_cpu,
+           "load_avg_1min": os.getloadavg()[0], "cpu_count": os.cpu_count()}
     print(json.dumps(rec), flush=True)
     if args.out:
         with open(args.out, "w") as f:
