@@ -6,6 +6,9 @@ BIN := $(VENV)/bin
 ENV ?= halfcheetah
 ALGO ?= mairl
 SEED ?= 0
+# MAIRL(s,a): on HalfCheetah (cpu preset, seed 0) it reached mean-action normalized return 0.91 in 1000
+# iterations where MAIRL(s) reached 0.52 in 3000 (docs/RESULTS.md); REWARD=s gives the transferable reward.
+REWARD ?= s,a
 SEEDS ?= 5
 RUN_DIR ?= runs/$(ENV)-$(ALGO)-s$(SEED)
 ARGS ?=
@@ -21,7 +24,7 @@ $(BIN)/.installed: pyproject.toml
 venv: $(BIN)/.installed
 
 train: venv
-	$(BIN)/python -m mairl_jax.cli --env $(ENV) --algo $(ALGO) --seed $(SEED) --run-dir $(RUN_DIR) $(ARGS)
+	$(BIN)/python -m mairl_jax.cli --env $(ENV) --algo $(ALGO) --reward-input $(REWARD) --seed $(SEED) --run-dir $(RUN_DIR) $(ARGS)
 
 test: venv
 	# pytest exit 5 (nothing collected) is a failure here, as is any other non-zero code.
