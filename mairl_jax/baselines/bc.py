@@ -29,8 +29,7 @@ PRESETS = {
                                    "disc": {"batch": 256}},
     ("bc", "gridworld", "tiny"): {"train": {"iterations": 600, "iters_per_chunk": 200, "eval_episodes": 200},
                                   "disc": {"batch": 256}},
-    ("bc", "halfcheetah", "*"): {"train": {"iterations": 5000, "iters_per_chunk": 500}},
-    ("bc", "ant", "*"): {"train": {"iterations": 5000, "iters_per_chunk": 500}},
+    ("bc", "continuous", "*"): {"train": {"iterations": 5000, "iters_per_chunk": 500}},
 }
 
 
