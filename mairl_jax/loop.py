@@ -21,6 +21,7 @@ import dataclasses
 import json
 import shutil
 import signal
+import sys
 import time
 from pathlib import Path
 from typing import Any, Callable, Optional
@@ -280,7 +281,8 @@ def train(cfg: Config, env, demos, harness: Harness) -> dict:
     key_init, key_eval = jax.random.split(jax.random.PRNGKey(cfg.seed))
     # jit (inside harness.init): op-by-op MJX resets of N envs take over a minute on a CPU
     state, store, sink, wall0 = resume(cfg, harness.init(key_init))
-    eval_env, progress = harness.scoring_env(env), Progress(t.iterations, int(state.iteration))
+    # the stream is looked up now: Progress's default is the sys.stdout of import time (not a later redirection)
+    eval_env, progress = harness.scoring_env(env), Progress(t.iterations, int(state.iteration), sys.stdout)
 
     def on_chunk(state, m, it, elapsed):
         returns = np.asarray(harness.returns(eval_env, state, jax.random.fold_in(key_eval, it), t.eval_episodes, False))

@@ -187,7 +187,7 @@ def run_point(args: SweepArgs, point: GridPoint) -> dict | None:
     start_it = _iteration(state)
     sinks = {k: loop.open_sink(c.run_dir, start_it if restored else None) for k, c in seed_cfgs.items()}
     halted: dict[int, int] = {}
-    progress = Progress(t.iterations, start_it)
+    progress = Progress(t.iterations, start_it, sys.stdout)
     with_reward = loop.recovers_reward(env, harness)
 
     def on_chunk(state, m, it, elapsed):
