@@ -162,7 +162,7 @@ def run_reported(fn, *extra_errors, run_dir=None):
     """
     from mairl_jax.checkpoint import CheckpointError, ConfigMismatchError
     from mairl_jax.data import DemoError
-    from mairl_jax.runner import RunError
+    from mairl_jax.loop import RunError
 
     guard = RunDirGuard(run_dir) if run_dir is not None else None
     try:

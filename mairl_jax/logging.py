@@ -74,7 +74,8 @@ PROGRESS_KEYS = {"return_mean": "ret", "reward_pearson": "pearson", "disc_loss":
 class Progress:
     """One console line per chunk: iteration, iterations/s, ETA and the diagnostics of PROGRESS_KEYS."""
 
-    def __init__(self, total: int, start: int, stream=sys.stdout):
+    def __init__(self, total: int, start: int, stream=None):
+        """stream: where lines go (None = the sys.stdout current at each print, so capture and redirection work)."""
         self.total, self.start, self.t0, self.stream = total, start, time.time(), stream
 
     def update(self, iteration: int, row: dict) -> None:
@@ -84,7 +85,8 @@ class Progress:
         eta = (self.total - iteration) / rate if rate > 0 else math.inf
         shown = " ".join(f"{name}={row[k]:.3g}" for k, name in PROGRESS_KEYS.items()
                          if isinstance(row.get(k), (int, float)))
-        print(f"[{iteration}/{self.total}] {rate:.2f} it/s ETA {_fmt(eta)} {shown}", file=self.stream, flush=True)
+        print(f"[{iteration}/{self.total}] {rate:.2f} it/s ETA {_fmt(eta)} {shown}", file=self.stream or sys.stdout,
+              flush=True)
 
 
 def _fmt(seconds: float) -> str:
