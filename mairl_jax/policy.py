@@ -47,10 +47,11 @@ class Policy:
         params = self.net.init(key, jnp.zeros((obs_dim,)))
         if self.discrete or norm is None:
             return params
-        last = max((k for k in params["params"]["MLP_0"] if k.startswith("Dense_")), key=lambda k: int(k[6:]))
-        bias = jnp.concatenate([jnp.clip(norm.act_mean, -0.9, 0.9), jnp.log(norm.act_std)])
-        return jax.tree_util.tree_map_with_path(
-            lambda path, x: bias if "MLP_0" in str(path) and last in str(path) and "bias" in str(path) else x, params)
+        mlp = dict(params["params"]["MLP_0"])
+        last = max((k for k in mlp if k.startswith("Dense_")), key=lambda k: int(k[len("Dense_"):]))
+        # raw log-std output 0 means log_std = init_log_std (see _gaussian): the head's bias sets mu and log sigma
+        mlp[last] = {**mlp[last], "bias": jnp.concatenate([jnp.clip(norm.act_mean, -0.9, 0.9), jnp.log(norm.act_std)])}
+        return {**params, "params": {**params["params"], "MLP_0": mlp}}
 
     def noise(self, key: jax.Array, batch_shape: tuple) -> jax.Array:
         """eps [*batch_shape, act_dim]: standard normal (continuous) or standard Gumbel (discrete)."""

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from envs import pointmass as pm
-from envs.registry import _FACTORIES
+from envs import registry
 from mairl_jax import data, evaluate
 
 L = 10  # short episodes keep the tests fast; the protocol does not depend on the length
@@ -31,7 +31,8 @@ def test_spec_and_registration():
     env = pm.PointMass()
     assert env.spec.name == "pointmass" and env.spec.obs_dim == 6 and env.spec.act_dim == 2
     assert not env.spec.discrete and env.spec.differentiable and env.spec.episode_length == 50
-    assert _FACTORIES["pointmass"] is pm.PointMass
+    made = registry.make("pointmass", backend="native", differentiable=False)  # the harness passes these; moot here
+    assert isinstance(made, pm.PointMass) and made.spec == env.spec
     s = env.reset(jax.random.PRNGKey(0))
     assert s.obs.shape == (6,) and s.obs.dtype == jnp.float32 and int(s.t) == 0
     np.testing.assert_array_equal(s.obs[2:4], 0.0)  # vel = 0
