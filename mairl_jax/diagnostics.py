@@ -15,7 +15,8 @@ from mairl_jax.types import Rollout
 
 
 def pearson(x: jax.Array, y: jax.Array) -> jax.Array:
-    """Pearson correlation of two same-shaped arrays (flattened) []; 0 where either is constant."""
+    """Pearson correlation of two same-shaped arrays (flattened) []; 0 where either is constant. The jittable
+    twin of metrics.pearson, which is host-side float64 with size checks (reward recovery, EPIC)."""
     x, y = x.reshape(-1) - jnp.mean(x), y.reshape(-1) - jnp.mean(y)
     den = jnp.sqrt(jnp.sum(x**2) * jnp.sum(y**2))
     return jnp.where(den > 1e-12, jnp.sum(x * y) / jnp.maximum(den, 1e-12), 0.0)
