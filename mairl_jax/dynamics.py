@@ -4,9 +4,11 @@ Every model maps normalised (obs [..., do], act [..., da]) and a carry to (carry
 the normalised state change s' - s (continuous) or logits over next cells (discrete). Only the GRU uses the
 carry (its hidden state over a segment); the others pass an empty one.
 
-The attention model gives one token per state dimension and one per action dimension (value * w + b +
-learned position embedding). Queries are the state tokens; keys/values are ALL tokens, so output i depends
-on every s_j and a_k. (The paper's single query/key form is degenerate: a softmax over one key is 1. With
+The attention model gives one token per state dimension and one per action dimension. Queries are the state
+tokens; keys/values are ALL tokens, so output i depends on every s_j and a_k; a per-token decoder gives delta_i.
+`embedding='mlp'` (the paper's): token_i = [v_i, position_i] through separate two-layer ReLU nets for Q, K and V
+(K and V separate for state and action tokens), O = Q + MHA(Q, K, V), two-layer decoder. `embedding='affine'`:
+token_i = v_i * w + b + position_i, flax MHA's linear Q/K/V projections, residual MLP, one-layer decoder. (The paper's single query/key form is degenerate: a softmax over one key is 1. With
 action-only keys, output i would only see s_i, which cannot express e.g. GridWorld moves.)
 """
 from __future__ import annotations
@@ -18,7 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from mairl_jax.config import DynamicsConfig
-from mairl_jax.networks import MLP, ScalarTokens, TokenAttention
+from mairl_jax.networks import MLP, EmbeddedAttention, PositionTokens, ScalarTokens, TokenAttention
 from mairl_jax.normalizer import Normalizer
 from mairl_jax.types import Transitions
 
@@ -31,10 +33,17 @@ class _AttentionNet(nn.Module):
     @nn.compact
     def __call__(self, carry, obs_n, act_n):
         d = self.cfg.d_model
-        s_tok = ScalarTokens(self.obs_dim, d, name="state_tokens")(obs_n)
-        a_tok = ScalarTokens(self.act_dim, d, name="action_tokens")(act_n)
-        x = TokenAttention(d, self.cfg.heads, self.cfg.hidden)(s_tok, jnp.concatenate([s_tok, a_tok], -2))
-        out = MLP(self.cfg.hidden, 1, 1, name="decoder")(x)[..., 0]
+        if self.cfg.embedding == "mlp":  # the paper's: two-layer Q/K/V embeddings and decoder, no shared weights
+            s_tok = PositionTokens(self.obs_dim, d, name="state_tokens")(obs_n)
+            a_tok = PositionTokens(self.act_dim, d, name="action_tokens")(act_n)
+            x = EmbeddedAttention(d, self.cfg.heads)(s_tok, (s_tok, a_tok))
+            depth = 2
+        else:  # affine tokens, flax MHA's linear Q/K/V projections, one-layer decoder
+            s_tok = ScalarTokens(self.obs_dim, d, name="state_tokens")(obs_n)
+            a_tok = ScalarTokens(self.act_dim, d, name="action_tokens")(act_n)
+            x = TokenAttention(d, self.cfg.heads, self.cfg.hidden)(s_tok, jnp.concatenate([s_tok, a_tok], -2))
+            depth = 1
+        out = MLP(self.cfg.hidden, depth, 1, name="decoder")(x)[..., 0]
         return carry, out
 
 

@@ -1,8 +1,9 @@
-"""Shared Flax building blocks: the MLP and the multi-head attention block."""
+"""Shared Flax building blocks: the MLP and the multi-head attention blocks (affine-token and the paper's)."""
 from __future__ import annotations
 
 import flax.linen as nn
 import jax
+import jax.numpy as jnp
 
 
 class MLP(nn.Module):
@@ -49,3 +50,40 @@ class ScalarTokens(nn.Module):
     def __call__(self, values: jax.Array) -> jax.Array:
         emb = self.param("position", nn.initializers.normal(1.0), (self.n, self.d_model))
         return nn.Dense(self.d_model)(values[..., None]) + emb
+
+
+class PositionTokens(nn.Module):
+    """Per-dimension token inputs: [..., n] -> [..., n, 1 + width], token_i = [v_i, embedding_i] (learned)."""
+
+    n: int
+    width: int
+
+    @nn.compact
+    def __call__(self, values: jax.Array) -> jax.Array:
+        emb = self.param("position", nn.initializers.normal(1.0), (self.n, self.width))
+        emb = jnp.broadcast_to(emb, (*values.shape, self.width))
+        return jnp.concatenate([values[..., None], emb], -1)
+
+
+class EmbeddedAttention(nn.Module):
+    """The paper's attention block: separate two-layer ReLU embeddings Q(q_tokens), K(kv_tokens), V(kv_tokens)
+    (no weight shared between Q, K and V, nor between the two kv token groups), `heads`-head scaled dot-product
+    attention, output projection, residual O = Q + MHA(Q, K, V).
+
+    q_tokens [..., Tq, dq]; kv_groups: tuple of [..., Tk_g, dk] token groups, each with its own K and V nets.
+    Returns [..., Tq, d_model].
+    """
+
+    d_model: int
+    heads: int
+
+    @nn.compact
+    def __call__(self, q_tokens: jax.Array, kv_groups: tuple) -> jax.Array:
+        embed = lambda name: MLP(self.d_model, 1, self.d_model, name=name)  # Dense-ReLU-Dense: two layers
+        q = embed("query")(q_tokens)
+        k = jnp.concatenate([embed(f"key_{g}")(x) for g, x in enumerate(kv_groups)], -2)
+        v = jnp.concatenate([embed(f"value_{g}")(x) for g, x in enumerate(kv_groups)], -2)
+        split = lambda x: x.reshape(*x.shape[:-1], self.heads, self.d_model // self.heads)
+        attended = nn.dot_product_attention(split(q), split(k), split(v))  # [..., Tq, heads, d_k]
+        attended = nn.Dense(self.d_model, name="out")(attended.reshape(*q.shape))
+        return q + attended

@@ -42,8 +42,10 @@ def test_bce_loss_values():
     assert float(bce_loss(jnp.full(3, -20.0), jnp.full(3, 20.0))) > 19.0
 
 
-def test_attention_output_depends_on_every_state_dimension():
-    model = DynamicsModel(DynamicsConfig(kind="attention", d_model=16, heads=4, hidden=16), 4, 2, discrete=False)
+@pytest.mark.parametrize("embedding", ["mlp", "affine"])
+def test_attention_output_depends_on_every_state_dimension(embedding):
+    model = DynamicsModel(DynamicsConfig(kind="attention", d_model=16, heads=4, hidden=16, embedding=embedding), 4, 2,
+                           discrete=False)
     p = model.init(jax.random.PRNGKey(1))
     c = model.initial_carry(())
     s, a = jnp.array([0.1, -0.3, 0.5, 0.2]), jnp.array([0.3, -0.1])
