@@ -1,0 +1,145 @@
+"""Scripted UR5 experts (inverse kinematics) and their demonstrations for ur5_reach / ur5_grasp.
+
+    python -m experiments.ur5_expert --env ur5_reach [--episodes 50] [--eval-episodes 500] [--seed 0]
+
+Reach expert: a damped least-squares IK step (envs/ur5_kinematics.ik_step) toward fingertip + (target -
+fingertip) read from the observation, the error capped at STEP_CAP per step, a null-space pull toward the start
+posture, divided by the env's 0.3 rad action scale and scaled down as a whole vector if any component exceeds 1.
+Grasp expert (ur5_grasp): the same IK toward a waypoint chosen from the observation: above the object (hover
+HOVER m over its top, lower as it aligns) -> down onto its top with suction on once within SUCTION_ON m -> straight up to LIFT_Z once
+attached.
+
+Writes experiments/experts/ENV.npz (the project's demonstration format, mairl_jax/data.py; recorded through the
+MJX env, the env MAIRL trains on by default on a GPU) and ENV_meta.json: the demos' success rate, the expert's
+and uniform random actions' success rates (= mean return: the env's return is its success) over
+--eval-episodes fresh episodes on the native engine (MJX on a CPU is too slow for 500), and the command.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs import registry, ur5
+from envs import ur5_kinematics as kin
+
+EXPERTS = Path(__file__).resolve().parent / "experts"
+STEP_CAP = 0.15  # m: the largest fingertip error one IK step aims to remove
+HOVER = 0.06  # m above the object's top
+DESCENT = 3.0  # waypoint height over the top per m of horizontal error (capped at HOVER)
+SUCTION_ON = 0.03  # m from the object's top: suction on
+LIFT_Z = 0.2  # m: fingertip height the expert lifts the object to
+
+
+def joint_action(q: jax.Array, goal: jax.Array) -> jax.Array:
+    """Action [6] in [-1, 1] moving the fingertip of q [6] toward goal [3] (one capped IK step)."""
+    err = goal - kin.fingertip_pos(q)
+    scale = jnp.minimum(1.0, STEP_CAP / jnp.maximum(jnp.linalg.norm(err), 1e-6))
+    a = kin.ik_step(q, kin.fingertip_pos(q) + scale * err, jnp.asarray(ur5.Q_START)) / ur5.MAX_DELTA
+    return a / jnp.maximum(1.0, jnp.max(jnp.abs(a)))
+
+
+def reach_action(obs: jax.Array) -> jax.Array:
+    """The reach expert: obs [15] -> action [6]."""
+    q = obs[:6]
+    return joint_action(q, kin.fingertip_pos(q) + obs[12:15])
+
+
+def grasp_waypoint(obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(fingertip goal [3], suction on []) of the grasp expert from a ur5_grasp observation [21]."""
+    from envs import ur5_grasp as g
+
+    q = obs[:6]
+    tip = kin.fingertip_pos(q)
+    top = tip + obs[g.OBS_TO_TOP]
+    attached = obs[g.OBS_ATTACHED] > 0.5
+    horiz = jnp.linalg.norm(obs[g.OBS_TO_TOP][:2])
+    # descend as the horizontal error shrinks: HOVER above the top while far, onto the top once aligned
+    goal = top + jnp.array([0.0, 0.0, 1.0]) * jnp.minimum(HOVER, DESCENT * horiz)
+    goal = jnp.where(attached, jnp.array([tip[0], tip[1], LIFT_Z]), goal)
+    suction = jnp.logical_or(attached, jnp.linalg.norm(obs[g.OBS_TO_TOP]) < SUCTION_ON)
+    return goal, suction
+
+
+def grasp_action(obs: jax.Array) -> jax.Array:
+    """The grasp expert: obs [21] -> action [7] (joints, then suction +1 on / -1 off)."""
+    goal, suction = grasp_waypoint(obs)
+    return jnp.concatenate([joint_action(obs[:6], goal), jnp.where(suction, 1.0, -1.0)[None]])
+
+
+def act_fn(env_name: str):
+    """act_fn(obs [E, do], key) -> expert action [E, da] for mairl_jax.evaluate.episode_returns."""
+    single = reach_action if env_name == "ur5_reach" else grasp_action
+    return lambda obs, key: jax.vmap(single)(obs)
+
+
+def record(env, key: jax.Array, episodes: int):
+    """Expert episodes through env.step: (obs [E, L+1, do], act [E, L, da], rew [E, L]) numpy."""
+    act = act_fn(env.spec.name)
+
+    def run(key):
+        states = jax.vmap(env.reset)(jax.random.split(key, episodes))
+
+        def step(s, k):
+            a = act(s.obs, k)
+            s2, out = jax.vmap(env.step)(s, a)
+            return s2, (a, out.next_obs, out.reward)
+
+        _, (a, nxt, r) = jax.lax.scan(step, states, jax.random.split(key, env.spec.episode_length))
+        return states.obs, a, nxt, r
+
+    obs0, a, nxt, r = (np.asarray(x) for x in jax.jit(run)(key))
+    obs = np.concatenate([obs0[None], nxt], axis=0)
+    return obs.transpose(1, 0, 2), a.transpose(1, 0, 2), r.T
+
+
+def success_rate(env, key: jax.Array, episodes: int, act=None) -> float:
+    """Mean return (= success rate) of the expert (or of `act`) over `episodes` fresh episodes."""
+    from mairl_jax import evaluate
+
+    act = act_fn(env.spec.name) if act is None else act
+    return float(jnp.mean(jax.jit(lambda k: evaluate.episode_returns(env, act, k, episodes))(key)))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--env", choices=ur5.NAMES, default="ur5_reach")
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--eval-episodes", type=int, default=500)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out-dir", default=str(EXPERTS))
+    args = p.parse_args(argv)
+    from mairl_jax import data, evaluate
+
+    t0 = time.time()
+    mjx_env, native = registry.make(args.env, backend="mjx"), registry.make(args.env, backend="native")
+    key = jax.random.PRNGKey(args.seed)
+    obs, act, rew = record(mjx_env, key, args.episodes)
+    demos = data.from_episodes(args.env, [(obs[i], act[i], rew[i], False) for i in range(args.episodes)])
+    out = Path(args.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    data.save(out / f"{args.env}.npz", demos)
+    k_eval = jax.random.fold_in(key, 1)
+    rand = success_rate(native, k_eval, args.eval_episodes, evaluate.random_act_fn(native.spec))
+    meta = {
+        "env": args.env, "expert": "scripted IK (experiments/ur5_expert.py)", "episodes": args.episodes,
+        "demo_success": float(rew.sum(1).mean()), "demo_backend": "mjx",
+        "expert_return": {"mean": success_rate(native, k_eval, args.eval_episodes), "episodes": args.eval_episodes,
+                          "backend": "native"},
+        "random_return": {"mean": rand, "episodes": args.eval_episodes, "backend": "native"},
+        "command": "python -m experiments.ur5_expert " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "wall_s": round(time.time() - t0, 1),
+    }
+    (out / f"{args.env}_meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+    print(json.dumps(meta, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
