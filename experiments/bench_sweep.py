@@ -40,7 +40,7 @@ def bench_one(cfg, num_seeds: int, chunks: int, devices) -> dict:
     import numpy as np
 
     from mairl_jax import data
-    from mairl_jax.runner import expert_demos, make_env
+    from mairl_jax.inputs import expert_demos, make_env
     from mairl_jax.sweep import SeedSweep
     from mairl_jax.trainer import Mairl
 

@@ -21,7 +21,7 @@ import jax
 
 from mairl_jax import data, evaluate
 from mairl_jax.cli import parse
-from mairl_jax.runner import expert_demos, make_env
+from mairl_jax.inputs import expert_demos, make_env
 from mairl_jax.trainer import Mairl
 
 

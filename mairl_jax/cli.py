@@ -160,9 +160,10 @@ def run_reported(fn, *extra_errors, run_dir=None):
     interrupted). With `run_dir`, a failure (2, 4, 130) that wrote no checkpoint removes what the run created
     in run_dir, and an interrupt says whether a checkpoint was written.
     """
-    from mairl_jax.checkpoint import CheckpointError, ConfigMismatchError
+    from mairl_jax.checkpoint import CheckpointError
     from mairl_jax.data import DemoError
     from mairl_jax.loop import RunError
+    from mairl_jax.rundir import ConfigMismatchError
 
     guard = RunDirGuard(run_dir) if run_dir is not None else None
     try:

@@ -19,7 +19,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
-import shutil
 import signal
 import sys
 import time
@@ -29,9 +28,10 @@ from typing import Any, Callable, Optional
 import jax
 import numpy as np
 
-from mairl_jax import checkpoint as ckpt
+from mairl_jax.checkpoint import CheckpointStore
+from mairl_jax.digest import state_digest
 from mairl_jax import evaluate, plots
-from mairl_jax.config import Config, to_dict
+from mairl_jax.config import Config
 from mairl_jax.inputs import reference_returns
 from mairl_jax.logging import JsonlSink, Progress
 
@@ -103,27 +103,7 @@ class Harness:
         return fn(state, key)
 
 
-# --- run directory, schedule, resume ---------------------------------------------------------------------------
-def prepare_dir(run_dir, record: dict, force_new: bool, outputs=("metrics.jsonl", "summary.json"),
-                write: bool = True) -> Path:
-    """Creates run_dir; refuses a changed `record` (config.json) unless force_new, which clears the old run."""
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    if force_new:
-        shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)
-        for name in ("config.json", *outputs):
-            (run_dir / name).unlink(missing_ok=True)
-    ckpt.check_config(run_dir, record)
-    if write:
-        ckpt.write_config(run_dir, record)
-    return run_dir
-
-
-def prepare_run_dir(cfg: Config) -> Path:
-    """The run dir of one run (config.json = the config); see prepare_dir."""
-    return prepare_dir(cfg.run_dir, to_dict(dataclasses.replace(cfg, force_new=False)), cfg.force_new)
-
-
+# --- schedule, resume ---------------------------------------------------------------------------
 def check_schedule(cfg: Config, error=RunError) -> None:
     """Refuses an iteration count that the jitted chunks cannot reach exactly (one-line error)."""
     t = cfg.train
@@ -134,7 +114,7 @@ def check_schedule(cfg: Config, error=RunError) -> None:
 def restore(run_dir, keep: int, fresh_state, iteration: Callable[[Any], int] = lambda s: int(s.iteration)):
     """(state, CheckpointStore, restored?): the newest good checkpoint under run_dir/checkpoints, else fresh_state."""
     run_dir = Path(run_dir)
-    store = ckpt.CheckpointStore(run_dir / "checkpoints", max_to_keep=keep)
+    store = CheckpointStore(run_dir / "checkpoints", max_to_keep=keep)
     restored = store.restore_latest(fresh_state)
     state = fresh_state if restored is None else restored[1]
     if restored is not None:
@@ -319,7 +299,7 @@ def finalize(cfg: Config, env, demos, state, harness: Harness, rows: list, key_e
         "return_mean_action": float(ret[True].mean()),
         "expert_return": expert_ret, "random_return": random_ret,
         "normalized_return": norm(ret[False].mean()), "normalized_return_mean_action": norm(ret[True].mean()),
-        "state_digest": ckpt.state_digest(state),
+        "state_digest": state_digest(state),
     }
     if harness.extra_summary is not None:
         summary.update(harness.extra_summary(state))

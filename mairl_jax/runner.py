@@ -2,8 +2,6 @@
 
 Writes into the run directory: config.json, metrics.jsonl, checkpoints/, tensorboard/, demos.npz (GridWorld),
 learning_curve.png, reward_heatmaps.png (GridWorld), rollout.html (brax envs), summary.json.
-
-The names of the env/data set-up (`inputs`) and of the loop (`loop`) are re-exported here for their callers.
 """
 from __future__ import annotations
 
@@ -13,11 +11,10 @@ import jax
 
 from mairl_jax import evaluate
 from mairl_jax.config import Config
-from mairl_jax.inputs import (EXPERTS_DIR, expert_demos, load_expert, make_env, make_eval_env,  # noqa: F401
-                              physics_backend, reference_returns)
+from mairl_jax.inputs import expert_demos, load_expert, make_eval_env
 from mairl_jax.logging import JsonlSink
-from mairl_jax.loop import (Harness, Program, RunError, budget_spent, check_schedule, finalize as _finalize,  # noqa: F401
-                            metrics_row, prepare_run_dir, resume, reward_metrics, train)
+from mairl_jax.loop import Harness, Program, check_schedule, finalize as _finalize, train
+from mairl_jax.rundir import prepare_run_dir
 from mairl_jax.trainer import Mairl
 
 CURVE_KEYS = ("return_mean", "disc_loss", "dyn_loss", "model_err")

@@ -56,7 +56,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 import sys
 import warnings
 from pathlib import Path
@@ -119,11 +118,11 @@ def enable_compile_cache(args: SweepArgs) -> str | None:
 
 
 def prepare_point_dir(cfg, args: SweepArgs, point: GridPoint, num_computed: int, multi: bool) -> Path:
-    """loop.prepare_dir of the grid point: config.json = the seed-independent config + the sweep's seeds."""
+    """rundir.prepare_dir of the grid point: config.json = the seed-independent config + the sweep's seeds."""
     import jax
 
     from mairl_jax.config import to_dict
-    from mairl_jax.loop import prepare_dir
+    from mairl_jax.rundir import prepare_dir
 
     as_dict = to_dict(dataclasses.replace(cfg, force_new=False))
     as_dict.pop("seed")
@@ -155,6 +154,7 @@ def run_point(args: SweepArgs, point: GridPoint) -> dict | None:
     from mairl_jax.baselines.dispatch import harness_for
     from mairl_jax.inputs import load_expert
     from mairl_jax.logging import Progress
+    from mairl_jax.rundir import prepare_run_dir
 
     cfg = point_config(args, point)
     t = cfg.train
@@ -177,7 +177,7 @@ def run_point(args: SweepArgs, point: GridPoint) -> dict | None:
     local = program.local_seeds()
     seed_cfgs = {k: dataclasses.replace(cfg, seed=k, run_dir=str(point_dir / f"seed_{k}")) for k in local}
     for c in seed_cfgs.values():
-        loop.prepare_run_dir(c)
+        prepare_run_dir(c)
 
     state, store, restored = program.init_state(), None, False
     if multi:

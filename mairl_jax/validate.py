@@ -260,7 +260,7 @@ def check_inputs(cfg: Config) -> None:
     if cfg.reward_map is None and cfg.demos is None:
         return
     from mairl_jax import data
-    from mairl_jax.runner import make_env
+    from mairl_jax.inputs import make_env
 
     try:
         env = make_env(cfg)  # reads and checks the reward map

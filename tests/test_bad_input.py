@@ -42,7 +42,7 @@ def _existing_run(tmp: Path) -> None:
     (run / "checkpoints" / "step_20").mkdir(parents=True)
     (run / "checkpoints" / "step_20" / "meta.json").write_text("{}\n")
     cfg = dataclasses.replace(preset_config("gridworld", "tiny"), run_dir=str(run))
-    from mairl_jax import checkpoint as ckpt
+    from mairl_jax import rundir as ckpt
 
     ckpt.write_config(run, to_dict(cfg))
     (run / "metrics.jsonl").write_text('{"iteration": 20}\n')

@@ -18,7 +18,7 @@ from mairl_jax import data, evaluate, normalizer
 from mairl_jax.baselines import bc, dispatch, gail, gan_gcl, mgail
 from mairl_jax.baselines.ppo import Ppo, gae, ppo_config
 from mairl_jax.policy import Policy
-from mairl_jax.runner import expert_demos, make_env
+from mairl_jax.inputs import expert_demos, make_env
 
 SUMMARY_KEYS = {"env", "algo", "reward_input", "seed", "iterations", "env_steps", "wall_s", "return_mean",
                 "return_std", "return_mean_action", "expert_return", "random_return", "normalized_return",

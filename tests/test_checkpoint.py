@@ -18,15 +18,9 @@ import numpy as np
 import optax
 import pytest
 
-from mairl_jax.checkpoint import (
-    CheckpointError,
-    CheckpointStore,
-    CheckpointWarning,
-    ConfigMismatchError,
-    check_config,
-    state_digest,
-    write_config,
-)
+from mairl_jax.checkpoint import CheckpointError, CheckpointStore, CheckpointWarning
+from mairl_jax.digest import state_digest
+from mairl_jax.rundir import ConfigMismatchError, check_config, write_config
 
 # A failed orbax restore (the damage tests cause them on purpose) abandons
 # reads that finish later on TensorStore threads and report through
@@ -417,7 +411,8 @@ def test_check_config_reports_every_changed_key(tmp_path):
 
 def test_zero_size_leaves_round_trip(tmp_path):
     # brax states hold empty arrays (e.g. pipeline_state.act [N, 0]); Orbax alone refuses to save them.
-    from mairl_jax.checkpoint import CheckpointStore, state_digest
+    from mairl_jax.checkpoint import CheckpointStore
+    from mairl_jax.digest import state_digest
     state = {"empty": jnp.zeros((4, 0)), "x": jnp.arange(3.0)}
     store = CheckpointStore(tmp_path / "c")
     store.save(1, state)

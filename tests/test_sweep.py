@@ -66,7 +66,7 @@ def _save(path: Path, per_seed: dict[int, dict]) -> None:
 
 def _setup(cfg):
     from mairl_jax import data
-    from mairl_jax.runner import expert_demos, make_env
+    from mairl_jax.inputs import expert_demos, make_env
     from mairl_jax.trainer import Mairl
 
     env = make_env(cfg)

@@ -18,7 +18,8 @@ from typing import Callable
 
 from mairl_jax.config import Config, preset_config
 from mairl_jax.inputs import load_expert
-from mairl_jax.loop import Harness, finalize, prepare_run_dir, train  # noqa: F401  (Harness, finalize: re-exported)
+from mairl_jax.loop import Harness, train
+from mairl_jax.rundir import prepare_run_dir
 
 # algo -> module under mairl_jax.baselines exposing run(cfg) -> summary
 _MODULES = {

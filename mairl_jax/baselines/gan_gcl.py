@@ -32,7 +32,7 @@ from mairl_jax.data import Demonstrations
 from mairl_jax.discriminator import bce_loss, disc_metrics, generator_reward
 from mairl_jax.networks import MLP
 from mairl_jax.policy import Policy
-from mairl_jax.runner import RunError
+from mairl_jax.loop import RunError
 from mairl_jax.types import Rollout
 
 sg = jax.lax.stop_gradient
