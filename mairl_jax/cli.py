@@ -161,7 +161,7 @@ def run_reported(fn, *extra_errors, run_dir=None):
     in run_dir, and an interrupt says whether a checkpoint was written.
     """
     from mairl_jax.checkpoint import CheckpointError
-    from mairl_jax.data import DemoError
+    from mairl_jax.demo_format import DemoError
     from mairl_jax.loop import RunError
     from mairl_jax.rundir import ConfigMismatchError
 

@@ -14,6 +14,7 @@ import numpy as np
 from envs import registry
 from mairl_jax import data, evaluate
 from mairl_jax.config import Config
+from mairl_jax.demo_format import Demonstrations
 
 EXPERTS_DIR = Path(__file__).resolve().parent.parent / "experiments" / "experts"
 
@@ -40,7 +41,7 @@ def physics_backend(cfg: Config) -> str:
     return "mjx" if cfg.train.gradient == "sim" or jax.default_backend() != "cpu" else "native"
 
 
-def expert_demos(cfg: Config, env) -> data.Demonstrations:
+def expert_demos(cfg: Config, env) -> Demonstrations:
     """Demonstrations: cfg.demos if given; GridWorld generates them from the soft-VI expert (seeded)."""
     spec = env.spec
     if cfg.demos is None and cfg.env == "gridworld":
@@ -70,7 +71,7 @@ def load_expert(cfg: Config, out_dir: Path | None):
     return env, demos, data.to_transitions(demos)
 
 
-def reference_returns(cfg: Config, env, demos: data.Demonstrations, key) -> tuple[float, float]:
+def reference_returns(cfg: Config, env, demos: Demonstrations, key) -> tuple[float, float]:
     """(expert_return, random_return) on the same evaluator as the policy (GridWorld) or from the expert's meta."""
     rand = float(np.mean(evaluate.random_returns(env, key, cfg.train.eval_episodes)))
     if cfg.env == "gridworld":

@@ -28,7 +28,7 @@ from mairl_jax.baselines.dispatch import Harness, run_loop, start
 from mairl_jax.baselines.gail import PRESETS as _GAIL_PRESETS
 from mairl_jax.baselines.gail import adversarial_harness
 from mairl_jax.config import Config, DiscConfig
-from mairl_jax.data import Demonstrations
+from mairl_jax.demo_format import Demonstrations
 from mairl_jax.discriminator import bce_loss, disc_metrics, generator_reward
 from mairl_jax.networks import MLP
 from mairl_jax.policy import Policy
