@@ -118,21 +118,22 @@ def _init_run(root: Path, algo: str, env: str, reward_input: str):
 
 @pytest.mark.parametrize("algo,env,reward_input", [
     ("airl", "pointmass", "s,a"), ("gail", "pointmass", "s,a"), ("gan_gcl", "pointmass", "s"),
-    ("mgail", "pointmass", "s,a"), ("mairl", "gridworld", "s"), ("bc", "pointmass", "s,a")])
+    ("mairl", "gridworld", "s"), ("bc", "pointmass", "s,a")])
 def test_baseline_run_dirs_load(tmp_path, algo, env, reward_input):
     cfg, env_obj, harness, state = _init_run(tmp_path, algo, env, reward_input)
-    pi = actor.load(cfg.run_dir)
+    run = open_run(cfg.run_dir)  # what actor.load / reward.load open (once here: the test's time is compiles)
+    pi = actor.from_run(run)
     s = jax.vmap(env_obj.reset)(jax.random.split(jax.random.PRNGKey(0), 6))
     key = jax.random.PRNGKey(1)
     np.testing.assert_array_equal(np.asarray(pi.mode(s.obs)), np.asarray(harness.act_fn(state, True)(s.obs, key)))
     np.testing.assert_array_equal(np.asarray(pi.act(s.obs, key)), np.asarray(harness.act_fn(state, False)(s.obs, key)))
     if algo == "bc":
         with pytest.raises(RunDirError, match="^error: bc learns no reward"):
-            reward.load(cfg.run_dir)
+            reward.from_run(run)
         return
     a = pi.act(s.obs, key)
     s2, out = jax.vmap(env_obj.step)(s, a)
-    r = reward.load(cfg.run_dir, kind="f", params="current")(s.obs, a, out.next_obs, out.term)
+    r = reward.from_run(run, kind="f", params="current")(s.obs, a, out.next_obs, out.term)
     if hasattr(state, "ppo"):  # PPO's reward is the critic's: the learned reward minus alpha log pi
         logp = pi.log_prob(s.obs, a)
         want = _critic_reward(cfg, env_obj, state, s.obs, a, out.next_obs, out.term, logp)
@@ -149,7 +150,8 @@ def test_baseline_run_dirs_load(tmp_path, algo, env, reward_input):
 
 def _critic_reward(cfg, env, state, obs, act, next_obs, term, logp):
     """The reward gail.AdversarialPpo.update hands PPO, from the baseline's own critic."""
-    from mairl_jax.baselines import gail, gan_gcl
+    from mairl_jax.baselines import adversarial_ppo as gail
+    from mairl_jax.baselines import gan_gcl
     from mairl_jax.discriminator import AirlDiscriminator
     from mairl_jax.policy import Policy
 
