@@ -236,9 +236,11 @@ def mjx_step_fn(env_name: str, solver: str):
     """env_fn(s [do], a [da]) -> s' [do]: brax's pipeline_init at (q, qd) read from the observation (the excluded
     root positions set to 0: the dynamics are translation invariant), one env step (pipeline_step), its observation.
     solver 'env': the env's own solver settings; 'sim': sim mode's (opt.iterations = 1, envs/brax_envs.py)."""
-    from envs.brax_envs import BraxEnv
+    from envs import registry
 
-    env = BraxEnv(env_name, differentiable=solver == "sim").brax_env
+    env = getattr(registry.make(env_name, differentiable=solver == "sim"), "brax_env", None)
+    if env is None:
+        raise ValueError(f"{env_name} is not a brax env; no Jacobian reference for it")
     nq, nv = int(env.sys.nq), int(env.sys.nv)
     first = jax.jit(env.reset)(jax.random.PRNGKey(0))
     skip = nq + nv - first.obs.shape[0]
@@ -288,28 +290,33 @@ def evaluate_model(model, params, sp: Split, norm: Normalizer, env_jacs: dict, n
 
 def study_env(env_name: str, args) -> dict:
     """Every model on one env: data, training, metrics."""
-    from envs.brax_envs import BraxEnv
+    from envs import registry
 
     t0 = time.time()
     expert = expert_episodes(env_name, None)
     norm = normalizer.fit(*(jnp.asarray(np.concatenate(x)) for x in (
         [o[:-1] for o in expert.obs], expert.act, [o[1:] for o in expert.obs])))
-    pol = policy_episodes(BraxEnv(env_name), norm, jax.random.PRNGKey(args.seed), args.policy_envs, args.policy_steps)
+    pol = policy_episodes(registry.make(env_name), norm, jax.random.PRNGKey(args.seed), args.policy_envs, args.policy_steps)
     eps = Episodes(expert.obs + pol.obs, expert.act + pol.act, expert.source + pol.source)
     base = DynamicsConfig(d_model=args.d_model, heads=args.heads, hidden=args.hidden, loss=args.loss, seq_len=args.seq_len)
     sp = split(eps, args.test_fraction, max(KS), base.seq_len, args.seed)
     print(f"[{env_name}] {sp.train.obs.shape[0]} training transitions, {sp.test_obs.shape[0]} held-out segments "
           f"({time.time() - t0:.0f} s)", flush=True)
     s_j, a_j, _ = jacobian_states(sp, args.jac_states)
-    env_jacs = {}
+    env_jacs, no_jacobian = {}, None
     for solver in args.jac_solvers:  # once per env and solver: the MJX Jacobian compiles for minutes on a CPU
-        env_fn = mjx_step_fn(env_name, solver)
+        try:
+            env_fn = mjx_step_fn(env_name, solver)
+        except ValueError as e:  # e.g. an observation with more than (q, qd): k-step errors only
+            no_jacobian = str(e)
+            break
         env_jacs[solver] = jax.jit(lambda s, a: jacobians(lambda i, x, y: env_fn(x, y), s, a, norm.obs_std,
                                                           norm.act_std))(s_j, a_j)
     models = matched_models(base, sp.train.obs.shape[1], sp.train.act.shape[1])
     result = {"data": {"train_transitions": int(sp.train.obs.shape[0]), "held_out_segments": int(sp.test_obs.shape[0]),
                        "held_out_by_source": {s: int((sp.test_source == s).sum()) for s in sorted(set(sp.test_source.tolist()))},
-                       "policy_episodes": len(pol.obs), "expert_episodes": len(expert.obs)}, "models": {}}
+                       "policy_episodes": len(pol.obs), "expert_episodes": len(expert.obs)},
+              "jacobian_reference": no_jacobian or "jax.jacfwd of the MJX step", "models": {}}
     for i, name in enumerate(n for n in models if n in args.models):
         m, t1 = models[name], time.time()
         params, curve = train_model(m, sp, norm, jax.random.PRNGKey(args.seed + 1 + i), args.updates, args.batch, args.lr)
@@ -318,11 +325,8 @@ def study_env(env_name: str, args) -> dict:
         res.update(params=n_params(m), hidden=m.cfg.hidden, d_model=m.cfg.d_model if m.cfg.kind == "attention" else None,
                    final_train_loss=_num(curve[-max(len(curve) // 20, 1):].mean()), train_s=round(train_s, 1))
         result["models"][name] = res
-        ks = res["k_step"]
-        print(f"[{env_name}] {name:16s} {res['params']} params  k-step mean " +
-              " ".join(f"{k}:{ks[k]['mean']:.3g}" if ks[k]["mean"] is not None else f"{k}:inf" for k in ks) +
-              "  jac " + " ".join(f"{s}: s {v['s']['median']:.3g} s_delta {v['s_delta']['median']:.3g} a {v['a']['median']:.3g}"
-                                  for s, v in res["jacobian"].items()) + f"  ({train_s:.0f} s)", flush=True)
+        print(f"[{env_name}] {name} ({res['params']} params, {train_s:.0f} s): k-step {res['k_step']}, "
+              f"jacobian {res['jacobian']}", flush=True)
     return result
 
 
