@@ -4,10 +4,10 @@
 
 Reach expert: a damped least-squares IK step (envs/ur5_kinematics.ik_step) toward fingertip + (target -
 fingertip) read from the observation, the error capped at STEP_CAP per step, a null-space pull toward the start
-posture, divided by the env's 0.3 rad action scale and scaled down as a whole vector if any component exceeds 1.
-Grasp expert (ur5_grasp): the same IK toward a waypoint chosen from the observation: above the object (hover
-HOVER m over its top, lower as it aligns) -> down onto its top with suction on once within SUCTION_ON m -> straight up to LIFT_Z once
-attached.
+posture, divided by the env's 0.3 rad action scale and scaled down as a whole vector if any component exceeds 1;
+wrist_3 (which cannot move the fingertip) turns with the base. Grasp expert (ur5_grasp): the same IK toward a
+waypoint chosen from the observation: above the object (HOVER m over its top, lower as it aligns) -> onto its
+top, suction on once within SUCTION_ON m -> straight up to LIFT_Z once attached.
 
 Writes experiments/experts/ENV.npz (the project's demonstration format, mairl_jax/data.py; recorded through the
 MJX env, the env MAIRL trains on by default on a GPU) and ENV_meta.json: the demos' success rate, the expert's
@@ -35,6 +35,7 @@ HOVER = 0.06  # m above the object's top
 DESCENT = 3.0  # waypoint height over the top per m of horizontal error (capped at HOVER)
 SUCTION_ON = 0.03  # m from the object's top: suction on
 LIFT_Z = 0.2  # m: fingertip height the expert lifts the object to
+WRIST_GAIN = 0.7  # fraction of wrist_3's heading error removed per step
 
 
 def joint_action(q: jax.Array, goal: jax.Array) -> jax.Array:
@@ -42,6 +43,10 @@ def joint_action(q: jax.Array, goal: jax.Array) -> jax.Array:
     err = goal - kin.fingertip_pos(q)
     scale = jnp.minimum(1.0, STEP_CAP / jnp.maximum(jnp.linalg.norm(err), 1e-6))
     a = kin.ik_step(q, kin.fingertip_pos(q) + scale * err, jnp.asarray(ur5.Q_START)) / ur5.MAX_DELTA
+    # wrist_3 does not move the fingertip (it spins the cup about its axis): the expert turns it with the base,
+    # keeping the cup's heading in the world fixed, so that every joint of the demonstrations varies
+    heading = (q[0] - ur5.Q_START[0]) - (q[5] - ur5.Q_START[5])
+    a = a.at[5].set(WRIST_GAIN * heading / ur5.MAX_DELTA)
     return a / jnp.maximum(1.0, jnp.max(jnp.abs(a)))
 
 

@@ -1,0 +1,231 @@
+"""Table 3 (UR5 reaching and grasping, envs/ur5*.py): every method over seeds, through the CLI.
+
+    python -m experiments.table3_ur5 [--envs ur5_reach,ur5_grasp] [--seeds 5] [--only mairl,bc]
+        [--iterations N] [--budget MINUTES] [--eval-episodes 100] [--preset cpu|paper|tiny]
+        [--runs-dir runs/table3] [--out docs/results/table3.json] [--plot-only] [--dry-run] [-- EXTRA CLI FLAGS]
+
+Each (env, method, seed) is one `python -m mairl_jax.cli --env ENV --algo A --reward-input R --seed S
+--run-dir RUNS/ENV/A-R-sS --force-new --train.eval-episodes E` process (as experiments/table2_mujoco.py, whose
+runner it reuses); `--preset P` adds `--preset P` (default: the CLI's own choice, `cpu` on a CPU and `paper` on
+a GPU), `--iterations N` adds `--train.iterations N`, `--budget M` adds `--train.max-minutes M` (each run stops
+at a chunk boundary after M minutes and is evaluated normally), flags after `--` are appended.
+
+The envs' return is their success indicator (envs/ur5.py), so a run's return_mean is its success rate over E
+test episodes with the stochastic policy, return_mean_action with the mean action. Writes
+docs/results/table3.json (per (env, method): mean and std over seeds of both success rates, env steps, wall
+seconds; per-seed values; the command; commit; device; plus the expert and random rows from
+experiments/experts/ENV_meta.json), docs/results/table3.md (one table per env, with the paper's real-robot
+numbers beside ours), table3_curves_ENV.png (success over env steps: stochastic-policy evaluation every chunk,
+mean and min-max band over seeds) and, per env, rollout_ENV_success.html / rollout_ENV_failure.html: mean-action
+episodes of the first seed's MAIRL(s,a) policy (mairl_jax.actor.load; the first successful and the first failed
+of up to 64 test episodes; missing if that policy never / always succeeds).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from experiments import table2_mujoco as t2
+from experiments.table1_gridworld import RESULTS, ROOT, _fmt, device, git_commit, label
+
+ENVS = ("ur5_reach", "ur5_grasp")
+METHODS = (("mairl", "s,a"), ("bc", "s"), ("mgail", "s,a"), ("gail", "s,a"), ("airl", "s,a"))
+# The paper's Table III (real UR5, 100 test runs): success % of reaching / grasping.
+PAPER = {"expert": (100, 100), "MGAIL(s,a)": (45, 14), "GAIL(s,a)": (35, 13), "AIRL(s,a)": (36, 10),
+         "MAIRL(s,a)": (52, 21)}
+STATS = ("return_mean", "return_mean_action", "wall_s", "env_steps")
+
+
+def command(env: str, algo: str, ri: str, seed, rdir, args) -> list[str]:
+    """The CLI command of one run."""
+    cmd = [sys.executable, "-m", "mairl_jax.cli", "--env", env, "--algo", algo, "--reward-input", ri,
+           "--seed", str(seed), "--run-dir", str(rdir), "--force-new", "--train.eval-episodes", str(args.eval_episodes)]
+    if args.preset:
+        cmd += ["--preset", args.preset]
+    if args.iterations is not None:
+        cmd += ["--train.iterations", str(args.iterations)]
+    if args.budget is not None:
+        cmd += ["--train.max-minutes", str(args.budget)]
+    return cmd + list(args.extra)
+
+
+def plan(args) -> list[tuple]:
+    """(env, algo, reward_input, seed, run_dir, command) of every run, in order."""
+    return [(env, a, ri, seed, rdir, command(env, a, ri, seed, rdir, args))
+            for env in args.envs for a, ri in args.methods for seed in args.seed_list
+            for rdir in [t2.run_dir(args.runs_dir, env, a, ri, seed)]]
+
+
+def template(env: str, algo: str, ri: str, args) -> str:
+    """A run's command with `{seed}` for the seed (stored in the records)."""
+    cmd = command(env, algo, ri, "{seed}", t2._rel(t2.run_dir(args.runs_dir, env, algo, ri, "{seed}")), args)
+    return shlex.join(["python", *cmd[1:]])
+
+
+def reference_records(env: str) -> list[dict]:
+    """The expert and random rows of an env from ENV_meta.json (success rates of the scripted expert and of
+    uniform random actions over the meta's evaluation episodes)."""
+    meta = json.loads((t2.EXPERTS / f"{env}_meta.json").read_text())
+    mk = lambda name, v, n: {"env": env, "method": name, "return_mean_action": {"mean": v, "std": 0.0},
+                             "return_mean": {"mean": v, "std": 0.0}, "episodes": n,
+                             "source": t2._rel(t2.EXPERTS / f"{env}_meta.json")}
+    return [mk("expert", meta["expert_return"]["mean"], meta["expert_return"]["episodes"]),
+            mk("random", meta["random_return"]["mean"], meta["random_return"]["episodes"])]
+
+
+def aggregate(env: str, algo: str, ri: str, summaries: list[dict], seeds: list, cmd: str, failed) -> dict:
+    """One record: mean/std over the finished seeds of STATS, per-seed values, failures, the command."""
+    return {"env": env, "method": label(algo, ri), "algo": algo, "reward_input": ri, "seeds": list(seeds),
+            **{k: t2._stat(summaries, k) for k in STATS},
+            "per_seed": {k: [s.get(k) for s in summaries] for k in (*STATS, "iterations", "state_digest")},
+            "failed": list(failed), "command": cmd}
+
+
+def run_all(args) -> list[dict]:
+    """Runs the plan (a line per run); returns the records, reference rows first."""
+    jobs, records = plan(args), []
+    for env in args.envs:
+        records += reference_records(env)
+        for algo, ri in args.methods:
+            summaries, seeds, failed = [], [], []
+            for *_, seed, rdir, cmd in [j for j in jobs if j[:3] == (env, algo, ri)]:
+                summary, failure, secs = t2.run_one(cmd, rdir)
+                print(f"{env} {label(algo, ri)} seed {seed}: " + (
+                    f"success {summary['return_mean']:.2f} / mean action {summary['return_mean_action']:.2f}"
+                    if failure is None else f"FAILED (exit {failure['returncode']})") + f" ({secs:.0f} s)", flush=True)
+                if failure is None:
+                    summaries.append(summary)
+                    seeds.append(seed)
+                else:
+                    failed.append({"seed": seed, **failure})
+            records.append(aggregate(env, algo, ri, summaries, seeds, template(env, algo, ri, args), failed))
+    return records
+
+
+def _pct(stat) -> str:
+    return "n/a" if stat is None else f"{100 * stat['mean']:.0f} ± {100 * stat['std']:.0f}"
+
+
+def env_table(env: str, records: list[dict], meta: dict) -> str:
+    """Markdown table of one env: success % (stochastic, mean action), the paper's %, env steps, wall s."""
+    col = ENVS.index(env)
+    lines = [f"{env}: success % over {meta['eval_episodes']} test episodes per seed, seeds {meta['seeds']}, "
+             f"commit {meta['commit'][:10]}, {meta['device']}", "",
+             "| method | success % | success % (mean action) | paper (real UR5) % | env steps | wall s |",
+             "|---|---|---|---|---|---|"]
+    for r in records:
+        paper = PAPER.get(r["method"])
+        steps = r.get("env_steps")
+        name = r["method"] + (f" ({len(r['seeds'])}/{len(r['seeds']) + len(r['failed'])} seeds)"
+                              if r.get("failed") else "")
+        steps = "-" if not steps else f"{steps['mean']:.0f}"
+        wall = "-" if not r.get("wall_s") else _fmt(r["wall_s"], 0)
+        lines.append(f"| {name} | {_pct(r['return_mean'])} | {_pct(r['return_mean_action'])} | "
+                     f"{'-' if paper is None else paper[col]} | {steps} | {wall} |")
+    notes = [f"- {r['method']}: scripted controller / uniform random actions over {r['episodes']} episodes "
+             f"({r['source']})" for r in records if "source" in r]
+    notes += [f"- FAILED: {r['method']} seed {f['seed']} (exit {f['returncode']}): "
+              f"{(f['stderr_tail'] or [''])[-1]}" for r in records for f in r.get("failed", [])]
+    return "\n".join(lines + [""] + notes) + "\n"
+
+
+def learning_curves(env: str, args, path) -> Path:
+    """Success (stochastic evaluation) over env steps per method, mean and min-max band over seeds."""
+    from mairl_jax.logging import read_jsonl
+    from mairl_jax.plots import seed_band
+
+    runs = {}
+    for a, ri in args.methods:
+        rows = [[r for r in read_jsonl(d / "metrics.jsonl") if "return_mean" in r]
+                for seed in args.seed_list if (d := t2.run_dir(args.runs_dir, env, a, ri, seed)).exists()
+                and (d / "metrics.jsonl").exists()]
+        runs[label(a, ri)] = [(np.array([r["env_steps"] for r in rs], float), np.array([r["return_mean"] for r in rs]))
+                              for rs in rows if rs]
+    top = max([c[0].max() for cs in runs.values() for c in cs] + [0.0]) or 1.0
+    xs = np.linspace(0.0, top, 41)
+    curves = {name: np.stack([np.interp(xs, st, sr, left=np.nan, right=np.nan) if st.max() > 0
+                              else np.full(xs.shape, sr[-1]) for st, sr in cs]) for name, cs in runs.items() if cs}
+    return Path(seed_band(curves, xs, path, ylabel=f"{env}: success rate (x: env steps, 0..{top:.3g})"))
+
+
+def write_outputs(records: list[dict], args) -> str:
+    """Writes the json, the markdown, the curves and the rollouts; returns the markdown."""
+    from experiments import ur5_rollouts
+
+    meta = {"envs": args.envs, "seeds": args.seed_list, "eval_episodes": args.eval_episodes, "commit": git_commit(),
+            "device": device(), "paper": PAPER}
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({**meta, "records": records}, indent=2) + "\n")
+    for env in args.envs:
+        learning_curves(env, args, out.with_name(f"table3_curves_{env}.png"))
+        if ("mairl", "s,a") in args.methods and args.seed_list:
+            print(ur5_rollouts.write(t2.run_dir(args.runs_dir, env, "mairl", "s,a", args.seed_list[0]), out.parent,
+                                     env))
+    table = "\n".join(env_table(env, [r for r in records if r["env"] == env], meta) for env in args.envs)
+    out.with_suffix(".md").write_text(table)
+    return table
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    """The options; everything after a bare `--` is kept as extra CLI flags (args.extra)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    cut = argv.index("--") if "--" in argv else len(argv)
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--envs", default=",".join(ENVS))
+    p.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 per method")
+    p.add_argument("--only", default="", help="comma-separated algos (default: all), run in the given order")
+    p.add_argument("--iterations", type=int, default=None, help="--train.iterations N for every run")
+    p.add_argument("--budget", type=float, default=None, help="wall-clock minutes per run (--train.max-minutes)")
+    p.add_argument("--eval-episodes", type=int, default=100, help="test episodes per seed (paper: 100)")
+    p.add_argument("--preset", choices=("cpu", "paper", "tiny"), default=None)
+    p.add_argument("--runs-dir", default=str(ROOT / "runs" / "table3"))
+    p.add_argument("--out", default=str(RESULTS / "table3.json"))
+    p.add_argument("--plot-only", action="store_true", help="only rewrite the outputs from --runs-dir's summaries")
+    p.add_argument("--dry-run", action="store_true", help="print the commands and exit")
+    args = p.parse_args(argv[:cut])
+    args.extra = argv[cut + 1:]
+    args.envs = [e for e in args.envs.split(",") if e]
+    only = [a for a in args.only.split(",") if a]
+    if set(args.envs) - set(ENVS) or not args.envs:
+        p.error(f"--envs: choose from {', '.join(ENVS)}")
+    if set(only) - {a for a, _ in METHODS}:
+        p.error(f"--only: unknown {', '.join(sorted(set(only) - {a for a, _ in METHODS}))}")
+    args.methods = [m for a in only for m in METHODS if m[0] == a] if only else list(METHODS)
+    args.seed_list = list(range(args.seeds))
+    args.runs_dir = Path(args.runs_dir).resolve()
+    return args
+
+
+def records_from_runs(args) -> list[dict]:
+    """The records of --plot-only: every (env, method)'s finished runs' summary.json."""
+    records = []
+    for env in args.envs:
+        records += reference_records(env)
+        for a, ri in args.methods:
+            found = [(seed, d) for seed in args.seed_list
+                     if ((d := t2.run_dir(args.runs_dir, env, a, ri, seed)) / "summary.json").exists()]
+            sums = [json.loads((d / "summary.json").read_text()) for _, d in found]
+            records.append(aggregate(env, a, ri, sums, [s for s, _ in found], template(env, a, ri, args), []))
+    return records
+
+
+def main(argv=None) -> int:
+    """Entry point; returns 0, or 1 if any run failed."""
+    args = parse_args(argv)
+    if args.dry_run:
+        print("\n".join(shlex.join(job[-1]) for job in plan(args)))
+        return 0
+    records = records_from_runs(args) if args.plot_only else run_all(args)
+    print(write_outputs(records, args))
+    n_failed = sum(len(r.get("failed", [])) for r in records)
+    return 1 if n_failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,133 @@
+"""UR5 reach / grasp (envs/ur5.py, ur5_reach.py, ur5_grasp.py): kinematics vs DH, action clipping and bounds,
+success, suction attach and release, the scripted experts, the shipped demos, tiny MAIRL runs through the CLI."""
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from envs import registry, ur5
+from envs import ur5_kinematics as kin
+from mairl_jax import data
+
+EXPERTS = Path(__file__).resolve().parent.parent / "experiments" / "experts"
+DIMS = {"ur5_reach": (15, 6), "ur5_grasp": (21, 7)}
+
+
+def test_model_fingertip_matches_dh_forward_kinematics():
+    model = mujoco.MjModel.from_xml_path(str(ur5.ASSET))
+    d = mujoco.MjData(model)
+    configs = [np.zeros(6), ur5.Q_START, np.array([np.pi, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.3]),
+               *np.random.default_rng(0).uniform(-np.pi, np.pi, (4, 6))]
+    for q in configs:
+        d.qpos[:] = q
+        mujoco.mj_kinematics(model, d)
+        site = d.site("fingertip").xpos
+        dh = np.asarray(kin.fingertip_pos(jnp.asarray(q, jnp.float32)))
+        assert np.linalg.norm(site - dh) < 1e-3, (q, site, dh)
+    # the DH zero pose: arm stretched along -x, a2 + a3 = 0.81725 m out, d4 to the side, d1 - d5 - d6 - cup height
+    np.testing.assert_allclose(np.asarray(kin.fingertip_pos(jnp.zeros(6))),
+                               [-0.81725, -0.10915 - 0.0823 - kin.TOOL_LENGTH, 0.089159 - 0.09465], atol=1e-5)
+    assert [round(float(m), 3) for m in model.body_mass[1:7]] == [3.7, 8.393, 2.275, 1.219, 1.219, 0.238]
+
+
+def test_start_pose_is_the_middle_of_the_right_face():
+    tip = np.asarray(kin.fingertip_pos(jnp.asarray(ur5.Q_START)))
+    assert np.linalg.norm(tip - ur5.START) < 1e-3
+    assert ur5.START[1] == ur5.BOX_LO[1] and np.isclose(ur5.START[0], (ur5.BOX_LO[0] + ur5.BOX_HI[0]) / 2)
+    np.testing.assert_allclose(ur5.BOX_HI - ur5.BOX_LO, [0.5, 0.7, 0.4], atol=1e-6)
+
+
+def test_command_clips_the_step_and_respects_bounds():
+    q = jnp.asarray(ur5.Q_START)
+    small = jnp.array([0.1, -0.1, 0.1, 0.0, 0.1, -0.1])
+    np.testing.assert_allclose(ur5.command(q, small) - q, 0.3 * small, atol=1e-6)
+    # beyond [-1, 1] the action is clipped: the step is at most 0.3 rad per joint
+    big = jnp.array([5.0, 0.0, 0.0, 0.0, 0.0, -7.0])
+    np.testing.assert_allclose(ur5.command(q, big) - q, [0.3, 0, 0, 0, 0, -0.3], atol=1e-6)
+    # the joint bounds: shoulder_lift at its upper bound 0 stays there
+    q_top = q.at[1].set(0.0)
+    assert float(ur5.command(q_top, jnp.array([0, 1.0, 0, 0, 0, 0]))[1]) <= 0.0
+    # a command that would take the fingertip out of the box (the start is ON the right face) is refused
+    outward = jnp.array(np.asarray(kin.ik_step(q, jnp.asarray(ur5.START) + jnp.array([0, -0.1, 0]), q)) / 0.3)
+    outward = outward / jnp.max(jnp.abs(outward))
+    np.testing.assert_array_equal(ur5.command(q, outward), q)
+    inward = -outward
+    assert not np.allclose(ur5.command(q, inward), q)
+
+
+def test_suction_attaches_carries_and_releases():
+    from envs import ur5_grasp as g
+
+    obj, shape = jnp.array([0.4, 0.0, 0.0]), 2  # a cylinder: top at 7 cm
+    top = obj + jnp.array([0, 0, g.HEIGHTS[shape]])
+    far = top + jnp.array([0, 0, 0.05])
+    o, att, off = g.object_update(far, True, obj, jnp.zeros(()), jnp.zeros(3), shape)
+    assert float(att) == 0 and np.allclose(o, obj)  # suction on but 5 cm away: nothing
+    o, att, off = g.object_update(top + 0.01, False, obj, jnp.zeros(()), jnp.zeros(3), shape)
+    assert float(att) == 0  # touching but suction off: nothing
+    o, att, off = g.object_update(top + 0.005, True, obj, jnp.zeros(()), jnp.zeros(3), shape)
+    assert float(att) == 1 and np.allclose(o, obj)  # attaches where it stands
+    lifted = top + 0.005 + jnp.array([0.1, 0, 0.2])
+    o, att, off = g.object_update(lifted, True, o, att, off, shape)
+    np.testing.assert_allclose(o, obj + jnp.array([0.1, 0, 0.2]), atol=1e-6)  # carried rigidly
+    o, att, off = g.object_update(lifted, False, o, att, off, shape)
+    assert float(att) == 0 and np.allclose(o, [0.5, 0.0, 0.0], atol=1e-6)  # released: back on the table
+    # gradients of the carried object's height through the fingertip are finite and nonzero
+    def height(q):
+        tip = kin.fingertip_pos(q)
+        return g.object_update(tip, True, obj, jnp.ones(()), obj - top, shape)[0][2]
+    grad = jax.grad(height)(jnp.asarray(ur5.Q_START))
+    assert np.all(np.isfinite(grad)) and np.linalg.norm(grad) > 0.1
+
+
+@pytest.mark.parametrize("name", sorted(DIMS))
+def test_scripted_expert_succeeds_and_reward_is_success(name):
+    from experiments import ur5_expert
+    from mairl_jax import evaluate
+
+    env = registry.make(name, backend="native")
+    assert (env.spec.obs_dim, env.spec.act_dim, env.spec.episode_length) == (*DIMS[name], 100)
+    obs, act, rew = ur5_expert.record(env, jax.random.PRNGKey(7), 16)
+    assert obs.shape == (16, 101, DIMS[name][0]) and act.shape == (16, 100, DIMS[name][1])
+    assert np.all(rew[:, :-1] == 0)  # reward only on the last step ...
+    assert rew[:, -1].mean() >= 15 / 16  # ... and it is 1 for (nearly) every expert episode
+    if name == "ur5_reach":
+        final = np.linalg.norm(obs[:, -1, 12:15], axis=-1)
+        np.testing.assert_array_equal(rew[:, -1], (final < ur5.SUCCESS_RADIUS).astype(np.float32))
+    else:
+        np.testing.assert_array_equal(rew[:, -1], (obs[:, -1, 15] >= 0.05).astype(np.float32))
+        assert set(np.argmax(obs[:, 0, 18:21], axis=1)) == {0, 1, 2}  # all three shapes drawn
+    rand = evaluate.episode_returns(env, evaluate.random_act_fn(env.spec), jax.random.PRNGKey(3), 16)
+    assert float(jnp.mean(rand)) <= 2 / 16
+
+
+@pytest.mark.parametrize("name", sorted(DIMS))
+def test_shipped_demos_are_valid(name):
+    obs_dim, act_dim = DIMS[name]
+    demos = data.load(EXPERTS / f"{name}.npz", obs_dim=obs_dim, act_dim=act_dim, env=name)
+    meta = json.loads((EXPERTS / f"{name}_meta.json").read_text())
+    assert demos.num_episodes == meta["episodes"] == 50
+    assert np.isclose(np.mean(demos.returns()), meta["demo_success"]) and meta["demo_success"] >= 0.98
+    assert meta["expert_return"]["mean"] >= 0.98 and meta["random_return"]["mean"] <= 0.05
+    assert np.all(np.abs(demos.act) <= 1.0)
+
+
+@pytest.mark.parametrize("name", sorted(DIMS))
+def test_tiny_mairl_run_through_the_cli(name, run_cli, tmp_path):
+    res = run_cli("--env", name, "--preset", "tiny", "--reward-input", "s,a", "--seed", "0", "--backend", "native",
+                  "--run-dir", str(tmp_path))
+    assert res.returncode == 0, res.stderr[-2000:]
+    s = json.loads((tmp_path / "summary.json").read_text())
+    meta = json.loads((EXPERTS / f"{name}_meta.json").read_text())
+    # the reference returns are the meta's success rates; the tiny policy's return is a success rate in [0, 1]
+    assert s["expert_return"] == meta["expert_return"]["mean"] and s["random_return"] == meta["random_return"]["mean"]
+    assert s["env_steps"] == 4 * 4 * 8 and s["nonfinite_updates"] == 0
+    assert 0.0 <= s["return_mean"] <= 1.0 and 0.0 <= s["return_mean_action"] <= 1.0
+    rows = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    # normalised inputs keep D and F sane (a constant demo dimension once gave disc_loss 5e4, model_err 3e5)
+    assert rows and all(r["disc_loss"] < 20 and r["model_err_1"] < 100 for r in rows)
+    assert s["rollout_html"] and "<html" in (tmp_path / "rollout.html").read_text()[:2000].lower()
