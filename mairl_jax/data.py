@@ -208,6 +208,10 @@ def _expected_for_env(name: str) -> dict:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit status (0 ok, 2 invalid file or env)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["import"]:  # imitation / Minari converters: mairl_jax.data_import (its own --help)
+        from mairl_jax.data_import import main as import_main
+        return import_main(argv[1:])
     args = _parse_args(argv)
     try:
         expected = _expected_for_env(args.env) if args.env is not None else {}
