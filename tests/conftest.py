@@ -1,13 +1,18 @@
-"""Shared helpers: run the CLI in a subprocess (as a user would), with a shared compilation cache."""
+"""Shared helpers: the session-wide persistent compilation cache; the CLI in a subprocess (as a user would)."""
 import os
 import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 CACHE = ROOT / ".jax_cache"
+# In this process too: many tests build the same tiny program again (a new harness is a new jit), so after the
+# first compile the others load it from disk.
+jax.config.update("jax_compilation_cache_dir", str(CACHE))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 
 
 def cli_env() -> dict:

@@ -1,24 +1,27 @@
 """Every algorithm with a training loop, and the sweep, through the one host loop (mairl_jax.loop), on tiny
-GridWorld runs in subprocesses (as a user runs them):
+GridWorld runs, IN PROCESS (cli.main / sweep.main, as the CLI calls them; tests/test_run.py has the
+subprocess SIGTERM / SIGKILL cases where the process itself is the point):
 
-  sigterm    SIGTERM during training writes a checkpoint and exits 130; the rerun resumes to the state_digest
-             of an uninterrupted run (module-scoped, one per algorithm)
+  sigterm    a real SIGTERM to this process, sent the moment the loop says its handlers are in place (during
+             the first chunk's compile), writes a checkpoint and returns 130; the rerun resumes to the
+             state_digest of an uninterrupted run (module-scoped, one per algorithm)
   budget     --train.max-minutes 0.001 stops at a chunk boundary and finalizes (summary, fewer iterations)
   nonfinite  --train.fault-nan-grad-from 5 --train.max-nonfinite 2: exit 3 (mairl, mgail: the algorithms with a
              non-finite guard); a sweep keeps going and lists the seeds under `halted`
 
 maxent_irl and lp_irl are left out: they are one-shot tabular solvers with no training loop to interrupt.
 """
+import io
 import json
+import os
 import signal
-import subprocess
 import sys
-import time
 from pathlib import Path
+from typing import NamedTuple
 
 import pytest
 
-from conftest import ROOT, cli_command, cli_env
+from mairl_jax import cli, sweep
 
 ITERATIONS, CHUNK = 20, 5
 BASE = ("--env", "gridworld", "--preset", "tiny", "--seed", "0", "--train.iterations", str(ITERATIONS),
@@ -30,17 +33,41 @@ SEEDS = 2
 MARK = "progress follows each chunk"  # printed once SIGTERM/SIGINT are handled by the loop
 
 
-def _command(algo: str, run_dir: Path, *extra: str) -> list[str]:
+class _Out(io.StringIO):
+    """stdout that sends SIGTERM to this process when the loop's MARK line is written (once)."""
+
+    def __init__(self, signal_on_mark: bool):
+        super().__init__()
+        self.armed = signal_on_mark
+
+    def write(self, s):
+        if self.armed and MARK in s:
+            self.armed = False
+            os.kill(os.getpid(), signal.SIGTERM)  # the Python-level handler runs right after this write
+        return super().write(s)
+
+
+class Result(NamedTuple):
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+def _run(algo: str, run_dir: Path, *extra: str, signal_on_mark: bool = False) -> Result:
+    """Exit code, stdout and stderr of the CLI's main (or the sweep's), called in this process."""
     args = [*BASE, *ALGO_ARGS[algo], *extra]
-    if algo == "sweep":
-        args = [a for a in args if a not in ("--seed", "0")]
-        return [sys.executable, "-m", "mairl_jax.sweep", "--seeds", str(SEEDS), "--run-dir", str(run_dir), *args]
-    return cli_command(*args, "--algo", algo, "--run-dir", str(run_dir))
-
-
-def _run(algo: str, run_dir: Path, *extra: str) -> subprocess.CompletedProcess:
-    return subprocess.run(_command(algo, run_dir, *extra), cwd=ROOT, env=cli_env(), capture_output=True, text=True,
-                          timeout=600)
+    out, err = _Out(signal_on_mark), io.StringIO()
+    saved = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = out, err
+    try:
+        if algo == "sweep":
+            args = [a for a in args if a not in ("--seed", "0")]
+            code = sweep.main(["--seeds", str(SEEDS), "--run-dir", str(run_dir), *args])
+        else:
+            code = cli.main([*args, "--algo", algo, "--run-dir", str(run_dir)])
+    finally:
+        sys.stdout, sys.stderr = saved
+    return Result(code, out.getvalue(), err.getvalue())
 
 
 def _point(algo: str, run_dir: Path) -> Path:
@@ -74,21 +101,6 @@ def reference(tmp_path_factory):
     return get
 
 
-def _sigterm_during_training(algo: str, run_dir: Path) -> tuple[int, str]:
-    """Starts the run, sends SIGTERM as soon as the loop handles it (during the first chunk's compile)."""
-    log = run_dir.parent / f"{run_dir.name}.log"
-    with log.open("w") as out:
-        proc = subprocess.Popen(_command(algo, run_dir), cwd=ROOT, env=cli_env(), stdout=out, stderr=subprocess.STDOUT,
-                                text=True)
-        deadline = time.time() + 300
-        while time.time() < deadline and proc.poll() is None and MARK not in log.read_text():
-            time.sleep(0.01)
-        assert proc.poll() is None, "run ended before it could be interrupted:\n" + log.read_text()[-3000:]
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=300)
-    return proc.returncode, log.read_text()
-
-
 CASES = [(algo, case) for algo in ALGO_ARGS for case in ("sigterm", "budget", "nonfinite")
          if case != "nonfinite" or algo in GUARDED]
 
@@ -97,9 +109,9 @@ CASES = [(algo, case) for algo in ALGO_ARGS for case in ("sigterm", "budget", "n
 def test_interrupt_budget_and_halt_through_the_host_loop(algo, case, reference, tmp_path):
     run_dir = tmp_path / "run"
     if case == "sigterm":
-        code, out = _sigterm_during_training(algo, run_dir)
-        assert code == 130, out[-3000:]
-        assert "checkpoint written" in out, out[-3000:]
+        res = _run(algo, run_dir, signal_on_mark=True)
+        assert res.returncode == 130, (res.stdout + res.stderr)[-3000:]
+        assert "checkpoint written" in res.stderr, res.stderr[-3000:]
         steps = sorted(int(p.name.split("_")[1]) for p in (_point(algo, run_dir) / "checkpoints").glob("step_*"))
         assert steps and steps[-1] < ITERATIONS, steps
         res = _run(algo, run_dir)
