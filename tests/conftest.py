@@ -32,3 +32,25 @@ def run_cli():
         return subprocess.run(cli_command(*args), cwd=ROOT, env=cli_env(), capture_output=True, text=True,
                               timeout=timeout)
     return _run
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """With MAIRL_TEST_TIMES=<file>: appends "<cpu_s> <wall_s> <test id>" per test (setup + call + teardown; CPU
+    of this process and its finished subprocesses), to find what makes the suite slow when wall times are skewed
+    by other jobs on the machine."""
+    path = os.environ.get("MAIRL_TEST_TIMES")
+    if not path:
+        yield
+        return
+    import resource
+    import time
+
+    def cpu():
+        return sum(resource.getrusage(w).ru_utime + resource.getrusage(w).ru_stime
+                   for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+
+    c0, t0 = cpu(), time.time()
+    yield
+    with open(path, "a") as f:
+        f.write(f"{cpu() - c0:.1f} {time.time() - t0:.1f} {item.nodeid}\n")
