@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import subprocess
 import sys
 import time
@@ -32,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from experiments.dynamics_metrics import KS, finite_or_none, jacobian_errors, jacobians, k_step_summary, open_loop_errors  # noqa: F401
 from mairl_jax import data, normalizer
 from mairl_jax.config import DynamicsConfig, PolicyConfig
 from mairl_jax.dynamics import DynamicsModel
@@ -40,7 +40,6 @@ from mairl_jax.policy import Policy
 from mairl_jax.rollout import collect
 from mairl_jax.types import Transitions
 
-KS = (1, 5, 10, 25, 50, 100)
 JAC_START = 10  # Jacobians are taken at this step of a held-out segment (the GRU carry has seen the steps before)
 EXPERTS = Path(__file__).resolve().parent / "experts"
 
@@ -63,57 +62,6 @@ class Split:
     test_obs: np.ndarray
     test_act: np.ndarray
     test_source: np.ndarray
-
-
-# --- metrics (pure, tested in tests/test_dynamics_study.py) ---------------------------------------------------------
-def open_loop_errors(step_fn, carry0, obs: jax.Array, act: jax.Array, obs_std: jax.Array) -> jax.Array:
-    """Open-loop error per step: step_fn(carry, s [S, do], a [S, da]) -> (carry, s' [S, do]); obs [S, L+1, do],
-    act [S, L, da] true segments. Returns err [L, S]: err[k-1] = mean_i ((s_hat_k - s_k)_i / obs_std_i)^2."""
-    def body(c, xs):
-        carry, s_hat = c
-        a, s_true = xs
-        carry, s_hat = step_fn(carry, s_hat, a)
-        return (carry, s_hat), jnp.mean(((s_hat - s_true) / obs_std) ** 2, -1)
-
-    _, err = jax.lax.scan(body, (carry0, obs[:, 0]), (jnp.swapaxes(act, 0, 1), jnp.swapaxes(obs[:, 1:], 0, 1)))
-    return err
-
-
-def k_step_summary(err: np.ndarray, ks=KS) -> dict:
-    """err [L, S] -> {k: {mean, median, nonfinite}} for k <= L (non-finite segments count as +inf in the median)."""
-    out = {}
-    for k in ks:
-        if k > err.shape[0]:
-            continue
-        e = np.asarray(err[k - 1], np.float64)
-        finite = np.isfinite(e)
-        e = np.where(finite, e, np.inf)
-        out[str(k)] = {"mean": _num(e.mean()), "median": _num(np.median(e)), "nonfinite": int((~finite).sum())}
-    return out
-
-
-def jacobians(f, obs: jax.Array, act: jax.Array, obs_scale: jax.Array, act_scale: jax.Array):
-    """Jacobians of f(i, s [do], a [da]) -> s' [do] (i: the state's index, for a model carry) at obs [n, do], act
-    [n, da], in coordinates x / scale: (d s'/d s [n, do, do], d s'/d a [n, do, da])."""
-    def one(i, s, a):
-        js, ja = jax.jacfwd(lambda x, y: f(i, x, y), argnums=(0, 1))(s, a)
-        return js * obs_scale[None, :] / obs_scale[:, None], ja * act_scale[None, :] / obs_scale[:, None]
-
-    return jax.lax.map(lambda x: one(*x), (jnp.arange(obs.shape[0]), obs, act))
-
-
-def jacobian_errors(model_j: tuple, env_j: tuple) -> dict:
-    """Relative Frobenius errors per state of model Jacobians against the env's (both as from `jacobians`):
-    {'s': ||F_s - E_s|| / ||E_s||, 's_delta': the same over ||E_s - I|| (the state change), 'a': for d/da}, each [n]."""
-    (fs, fa), (es, ea) = model_j, env_j
-    norm = lambda x: jnp.sqrt(jnp.sum(x**2, (-2, -1)))
-    d_s = norm(fs - es)
-    return {"s": d_s / norm(es), "s_delta": d_s / norm(es - jnp.eye(es.shape[-1])), "a": norm(fa - ea) / norm(ea)}
-
-
-def _num(x) -> float | None:
-    x = float(x)
-    return x if math.isfinite(x) else None
 
 
 # --- data --------------------------------------------------------------------------------------------------------
@@ -284,7 +232,7 @@ def evaluate_model(model, params, sp: Split, norm: Normalizer, env_jacs: dict, n
     out["jacobian"] = {}
     for solver, env_j in env_jacs.items():
         errs = jacobian_errors(model_j, env_j)
-        out["jacobian"][solver] = {k: {"mean": _num(np.mean(v)), "median": _num(np.median(v))} for k, v in errs.items()}
+        out["jacobian"][solver] = {k: {"mean": finite_or_none(np.mean(v)), "median": finite_or_none(np.median(v))} for k, v in errs.items()}
     return out
 
 
@@ -323,7 +271,7 @@ def study_env(env_name: str, args) -> dict:
         train_s = time.time() - t1
         res = evaluate_model(m, params, sp, norm, env_jacs, args.jac_states)
         res.update(params=n_params(m), hidden=m.cfg.hidden, d_model=m.cfg.d_model if m.cfg.kind == "attention" else None,
-                   final_train_loss=_num(curve[-max(len(curve) // 20, 1):].mean()), train_s=round(train_s, 1))
+                   final_train_loss=finite_or_none(curve[-max(len(curve) // 20, 1):].mean()), train_s=round(train_s, 1))
         result["models"][name] = res
         print(f"[{env_name}] {name} ({res['params']} params, {train_s:.0f} s): k-step {res['k_step']}, "
               f"jacobian {res['jacobian']}", flush=True)
@@ -351,6 +299,23 @@ def plot(results: dict, path: Path) -> None:
     fig.savefig(path, dpi=120)
 
 
+def table(results: dict) -> str:
+    """Markdown: per env and model, parameters, mean k-step error per k and median Jacobian errors (first solver)."""
+    lines = []
+    for env, r in results["envs"].items():
+        solvers = sorted({s for m in r["models"].values() for s in m["jacobian"]})
+        head = ["model", "params", *[f"k={k}" for k in results["ks"]], *[f"J{x} {s}" for s in solvers for x in ("s", "s-I", "a")]]
+        lines += [f"**{env}** ({r['data']['train_transitions']} training transitions, {r['data']['held_out_segments']} "
+                  f"held-out segments; Jacobians: {r['jacobian_reference']})", "", "| " + " | ".join(head) + " |",
+                  "|" + "---|" * len(head)]
+        for name, m in r["models"].items():
+            ks = [m["k_step"].get(str(k), {}).get("mean") for k in results["ks"]]
+            js = [m["jacobian"][s][x]["median"] for s in solvers for x in ("s", "s_delta", "a")]
+            lines.append("| " + " | ".join([name, str(m["params"]), *("inf" if v is None else f"{v:.3g}" for v in ks + js)]) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
 def _parse(argv):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--envs", nargs="+", default=["halfcheetah", "ant"])
@@ -369,7 +334,7 @@ def _parse(argv):
     p.add_argument("--jac-states", type=int, default=32)
     p.add_argument("--jac-solvers", nargs="+", choices=["env", "sim"], default=["env", "sim"])
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default="docs/results/dynamics.json")
+    p.add_argument("--out", default="docs/results/dynamics.json", help="JSON (and a .md table beside it)")
     p.add_argument("--figure", default="docs/results/dynamics.png")
     args = p.parse_args(argv)
     bad = [k for k in ("updates", "batch", "d_model", "heads", "hidden", "seq_len", "policy_envs", "policy_steps",
@@ -395,7 +360,8 @@ def main(argv=None) -> int:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(results, indent=1))  # after every env: a partial result survives
     plot(results, Path(args.figure))
-    print(f"wrote {args.out} and {args.figure}")
+    Path(args.out).with_suffix(".md").write_text(f"`{results['command']}` at {commit}\n\n" + table(results))
+    print(f"wrote {args.out}, its .md table and {args.figure}")
     return 0
 
 

@@ -3,7 +3,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments import dynamics_study as ds
+from experiments import dynamics_study as ds  # its metrics live in experiments/dynamics_metrics.py
 from mairl_jax.config import DynamicsConfig
 
 A = jnp.array([[1.0, 0.1], [-0.2, 0.9]])
