@@ -53,12 +53,15 @@ def load_reward_map(path: str | Path) -> np.ndarray:
     return arr.astype(np.float32)
 
 
-def transition_table() -> np.ndarray:
-    """next_state[s, a] -> s' (int [25, 5]) of the deterministic grid."""
+def transition_table(blocked: tuple[int, ...] = ()) -> np.ndarray:
+    """next_state[s, a] -> s' (int [25, 5]) of the deterministic grid; moving into a `blocked` cell (an inner
+    wall, cell indices) stays put like moving into the outer wall."""
     rows, cols = np.divmod(np.arange(NUM_STATES), SIZE)
     nr = np.clip(rows[:, None] + _MOVES[None, :, 0], 0, SIZE - 1)
     nc = np.clip(cols[:, None] + _MOVES[None, :, 1], 0, SIZE - 1)
-    return (nr * SIZE + nc).astype(np.int32)
+    nxt = nr * SIZE + nc
+    nxt = np.where(np.isin(nxt, np.asarray(blocked, np.int64)), np.arange(NUM_STATES)[:, None], nxt)
+    return nxt.astype(np.int32)
 
 
 def transition_matrix() -> np.ndarray:
@@ -66,13 +69,14 @@ def transition_matrix() -> np.ndarray:
     return np.eye(NUM_STATES, dtype=np.float32)[transition_table()]
 
 
-def soft_value_iteration(reward_s: np.ndarray, gamma: float = 0.9, temperature: float = 1.0, iters: int = 500):
+def soft_value_iteration(reward_s: np.ndarray, gamma: float = 0.9, temperature: float = 1.0, iters: int = 500,
+                         blocked: tuple[int, ...] = ()):
     """Soft (MaxEnt) value iteration with state reward r(s) on the grid.
 
     reward_s: [25]. Returns (pi [25, 5] action probabilities, V [25], Q [25, 5]) with
-    Q = r(s) + gamma * V(s'), V = T * logsumexp(Q / T), pi = exp((Q - V) / T).
+    Q = r(s) + gamma * V(s'), V = T * logsumexp(Q / T), pi = exp((Q - V) / T). blocked: see transition_table.
     """
-    nxt = transition_table()
+    nxt = transition_table(blocked)
     r = np.asarray(reward_s, np.float64)
     v = np.zeros(NUM_STATES)
     for _ in range(iters):
@@ -107,21 +111,41 @@ class GridWorld:
 
     reward_map: np.ndarray = dataclasses.field(default_factory=default_reward_map)
     episode_length: int = 20
+    blocked: tuple[int, ...] = ()  # inner wall cells (changed dynamics for reward transfer); never a start cell
+    gamma: float = 0.9  # the discount its soft-optimal expert is optimal for (generate_demos, expert_act_fn)
 
     @property
     def spec(self) -> EnvSpec:
         return EnvSpec("gridworld", NUM_STATES, NUM_ACTIONS, discrete=True, episode_length=self.episode_length)
 
+    # The built-in expert (capabilities the harness looks for, as in envs/pointmass.py).
+    def generate_demos(self, seed: int, episodes: int):
+        """`episodes` episodes of episode_length steps of the soft-VI expert, deterministic given seed."""
+        from mairl_jax import data
+
+        pi = expert_policy(self, self.gamma)
+        return data.from_episodes("gridworld", sample_episodes(pi, self, seed, episodes, self.episode_length))
+
+    def expert_act_fn(self):
+        """The soft-VI expert's act_fn(obs [E, 25], key) -> one-hot action [E, 5] for evaluate.episode_returns."""
+        from mairl_jax import evaluate
+
+        return evaluate.tabular_act_fn(expert_policy(self, self.gamma))
+
     def reset(self, key: jax.Array) -> EnvState:
         """Uniform random initial cell. Returns EnvState with obs [25] one-hot, inner = cell index."""
         key, key_cell = jax.random.split(key)
-        cell = jax.random.randint(key_cell, (), 0, NUM_STATES)
+        if self.blocked:
+            free = np.setdiff1d(np.arange(NUM_STATES), self.blocked)
+            cell = jnp.asarray(free)[jax.random.randint(key_cell, (), 0, free.size)]
+        else:
+            cell = jax.random.randint(key_cell, (), 0, NUM_STATES)
         return EnvState(obs=_one_hot(cell), t=jnp.int32(0), key=key, inner=cell)
 
     def step(self, state: EnvState, action: jax.Array) -> tuple[EnvState, StepOut]:
         """action: [5] one-hot (argmax is taken). Auto-resets after the time limit."""
         cell = state.inner
-        nxt = jnp.asarray(transition_table())[cell, jnp.argmax(action)]
+        nxt = jnp.asarray(transition_table(self.blocked))[cell, jnp.argmax(action)]
         reward = jnp.asarray(self.reward_map.reshape(-1))[cell]
         t = state.t + 1
         trunc = (t >= self.episode_length).astype(jnp.float32)
@@ -139,23 +163,27 @@ def _one_hot(cell: jax.Array) -> jax.Array:
     return jax.nn.one_hot(cell, NUM_STATES, dtype=jnp.float32)
 
 
-def make_gridworld(reward_map: str | Path | np.ndarray | None = None, episode_length: int = 20) -> GridWorld:
-    """Factory: reward_map is None (shipped map), a [5, 5] array, or a .npy path."""
+def make_gridworld(reward_map: str | Path | np.ndarray | None = None, episode_length: int = 20,
+                   blocked: tuple[int, ...] = (), gamma: float = 0.9) -> GridWorld:
+    """Factory: reward_map is None (shipped map), a [5, 5] array, or a .npy path; blocked: inner wall cells;
+    gamma: the expert's discount."""
     if reward_map is None:
         rmap = default_reward_map()
     elif isinstance(reward_map, (str, Path)):
         rmap = load_reward_map(reward_map)
     else:
         rmap = np.asarray(reward_map, np.float32)
-    return GridWorld(reward_map=rmap, episode_length=episode_length)
+    return GridWorld(reward_map=rmap, episode_length=episode_length, blocked=tuple(int(c) for c in blocked),
+                     gamma=float(gamma))
 
 
-register("gridworld", make_gridworld)
+register("gridworld", make_gridworld, family="gridworld", options=("reward_map", "episode_length", "gamma"),
+         tabular=True)
 
 
 def expert_policy(env: GridWorld, gamma: float = 0.9, temperature: float = 1.0) -> np.ndarray:
     """The soft-value-iteration expert of `env`'s true reward: pi [25, 5]."""
-    pi, _, _ = soft_value_iteration(env.reward_map.reshape(-1), gamma, temperature)
+    pi, _, _ = soft_value_iteration(env.reward_map.reshape(-1), gamma, temperature, blocked=env.blocked)
     return pi
 
 
@@ -165,7 +193,7 @@ def sample_episodes(pi: np.ndarray, env: GridWorld, seed: int, episodes: int, st
     Returns a list of (obs [steps+1, 25], act [steps, 5], rew [steps], terminated=False) one-hot episodes.
     """
     rng = np.random.default_rng(seed)
-    nxt, rmap, eye_s, eye_a = transition_table(), env.reward_map.reshape(-1), np.eye(NUM_STATES), np.eye(NUM_ACTIONS)
+    nxt, rmap, eye_s, eye_a = transition_table(env.blocked), env.reward_map.reshape(-1), np.eye(NUM_STATES), np.eye(NUM_ACTIONS)
     cum = np.cumsum(pi, axis=1)
     out = []
     for _ in range(episodes):

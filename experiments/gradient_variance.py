@@ -229,8 +229,8 @@ def horizon_stats(study: Study, horizon: int, estimators, n_envs: int, ref_envs:
 
 # --- the run the parameters come from -------------------------------------------------------------------------
 def mairl_run(args):
-    """(Mairl, TrainState) of args.run_dir's newest checkpoint; trains a cpu-preset MAIRL run there first if it
-    has none."""
+    """(Mairl, SavedRun) of args.run_dir's newest checkpoint; trains a MAIRL run (--train-preset, default cpu)
+    there first if it has none."""
     from mairl_jax import runner
     from mairl_jax.config import preset_config
     from mairl_jax.saved_run import open_run
@@ -238,7 +238,7 @@ def mairl_run(args):
 
     run_dir = Path(args.run_dir)
     if not (run_dir / "checkpoints").is_dir():
-        cfg = preset_config(args.env, "cpu", reward_input=args.reward_input, run_dir=str(run_dir))
+        cfg = preset_config(args.env, args.train_preset, reward_input=args.reward_input, run_dir=str(run_dir))
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, iterations=args.train_iterations))
         print(f"no checkpoint in {run_dir}: training MAIRL({args.reward_input}) for {args.train_iterations} "
               "iterations first", flush=True)
@@ -292,12 +292,14 @@ def main(argv=None) -> None:
     ap.add_argument("--run-dir", default=None, help="MAIRL run dir (default runs/gradvar-<env>)")
     ap.add_argument("--reward-input", default="s", choices=("s", "s,a"), help="only when training a run first")
     ap.add_argument("--train-iterations", type=int, default=200, help="only when training a run first")
+    ap.add_argument("--train-preset", default="cpu", choices=("cpu", "paper", "tiny"), help="only when training first")
     ap.add_argument("--envs", type=int, default=256, help="N: per-env gradients per estimator and horizon")
     ap.add_argument("--ref-envs", type=int, default=2048, help="envs of the reference gradient")
     ap.add_argument("--horizons", type=int, nargs="+", default=list(HORIZONS))
     ap.add_argument("--estimators", nargs="+", default=list(ESTIMATORS), choices=ESTIMATORS)
     ap.add_argument("--reference", nargs="+", default=["sim", "reinforce"], choices=ESTIMATORS,
                     help="reference estimators (the first is the plotted one)")
+    ap.add_argument("--entropy-weight", type=float, default=None, help="alpha of r_hat (default: the run's)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="docs/results/gradvar.json", help="JSON, one entry per env (others kept)")
     ap.add_argument("--figure", default=None, help="default docs/results/gradvar_<env>.png")
@@ -305,20 +307,25 @@ def main(argv=None) -> None:
     args.run_dir = args.run_dir or f"runs/gradvar-{args.env}"
     t0 = time.time()
     algo, run = mairl_run(args)
+    if args.entropy_weight is not None:  # r_hat = f - alpha log pi with another alpha than the run's
+        train = dataclasses.replace(run.cfg.train, entropy_weight=args.entropy_weight)
+        algo = type(algo)(dataclasses.replace(run.cfg, train=train), algo.env)
     needs_sim = "sim" in args.estimators or "sim" in args.reference
     study = Study(algo, run.state, differentiable_env(run.cfg) if needs_sim else None)
     results = {str(h): horizon_stats(study, h, args.estimators, args.envs, args.ref_envs, args.reference, args.seed)
                for h in args.horizons}
     out = Path(args.out)
     record = json.loads(out.read_text()) if out.exists() else {}
-    record[args.env] = {
+    key = args.env if args.entropy_weight is None else f"{args.env}_alpha{args.entropy_weight:g}"
+    record[key] = {
         "command": "python -m experiments.gradient_variance " + " ".join(sys.argv[1:] if argv is None else argv),
         "commit": git_commit(), "run_dir": str(args.run_dir), "run_iteration": run.step,
-        "reward_input": run.cfg.reward_input, "envs": args.envs, "ref_envs": args.ref_envs,
+        "reward_input": run.cfg.reward_input, "entropy_weight": algo.cfg.train.entropy_weight, "envs": args.envs,
+        "ref_envs": args.ref_envs,
         "reference": args.reference, "seed": args.seed, "wall_s": round(time.time() - t0, 1), "results": results}
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(record, indent=1) + "\n")
-    figure = Path(args.figure or out.parent / f"gradvar_{args.env}.png")
+    figure = Path(args.figure or out.parent / f"gradvar_{key}.png")
     plot(results, figure, f"{args.env}: per-env policy gradients, MAIRL run {args.run_dir} (iteration {run.step}), "
                           f"N={args.envs}, reference {args.reference[0]} over {args.ref_envs} envs")
     print(f"wrote {out} and {figure}", flush=True)

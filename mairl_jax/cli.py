@@ -5,6 +5,8 @@ field can be overridden (`--train.iterations 100`). `--help` documents every fie
 registered env names. Every value is checked (`validate.check_config`), and the input files it names are read
 (`validate.check_inputs`), BEFORE anything is written; a failed run that wrote no checkpoint leaves the run
 directory as it found it (files it created are removed again), so fixing the flag and rerunning just works.
+Rerunning a finished run says so in one line (exit 0); rerunning it with a raised `--train.iterations` extends it
+from its last checkpoint.
 
 Errors are one line on stderr. Exit codes (the same for `python -m mairl_jax.sweep`):
     0    done
@@ -25,15 +27,15 @@ from pathlib import Path
 
 import tyro
 
-from mairl_jax.config import Config, preset_config
+from mairl_jax.config import Config, env_family, preset_config
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_HALTED, EXIT_IO, EXIT_INTERRUPTED = 0, 2, 3, 4, 130
 PRESETS = typing.get_args(typing.get_type_hints(Config)["preset"])
 
 
 def auto_preset(env: str) -> str:
-    """`paper` on a GPU or for GridWorld; `cpu` for MuJoCo envs on a CPU-only machine."""
-    if env == "gridworld":
+    """`paper` on a GPU or for the GridWorld family (it has no cpu preset); `cpu` for control envs on a CPU."""
+    if env_family(env) == "gridworld":
         return "paper"
     import jax
 
@@ -245,10 +247,19 @@ def main(argv: list[str] | None = None) -> int:
     if "--list-envs" in argv:
         print("\n".join(list_envs()))
         return EXIT_OK
-    prepared, code = checked(lambda: (cfg := prepare(argv), runner_for(cfg.algo)))
+    from mairl_jax.rundir import finished_summary
+
+    prepared, code = checked(lambda: (cfg := prepare(argv), finished_summary(cfg)))
     if code:
         return code
-    cfg, runner = prepared
+    cfg, done = prepared
+    if done is not None:  # said before anything is built or compiled
+        print(f"{cfg.run_dir}: already finished ({done['iterations']} iterations, summary.json); nothing to do "
+              "(raise --train.iterations to extend it, --force-new to start over)", flush=True)
+        return EXIT_OK
+    runner, code = checked(lambda: runner_for(cfg.algo))
+    if code:
+        return code
     summary, code = run_reported(lambda: runner(cfg), run_dir=cfg.run_dir)
     if code:
         return code

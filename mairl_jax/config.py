@@ -32,6 +32,8 @@ class PolicyConfig:
     """Upper clip of the log standard deviation."""
     gumbel_tau: float = 1.0
     """Discrete envs: Gumbel-softmax temperature of the straight-through estimator."""
+    bc_batch: int = 512
+    """BC only: expert transitions per gradient step (BC has no discriminator, so not disc.batch)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -166,9 +168,20 @@ class Config:
     train: TrainConfig = TrainConfig()
 
 
+def env_family(env: str) -> str:
+    """The preset family `env` registers (envs.registry.EnvInfo.family: 'gridworld' or 'continuous'); 'continuous'
+    for an unknown name, which validate.check_config then refuses with the list of envs."""
+    from envs import registry
+
+    try:
+        return registry.info(env).family
+    except ValueError:
+        return "continuous"
+
+
 def preset_config(env: str, preset: str, **top) -> Config:
-    """Default Config for an env and preset; `top` sets top-level fields (env, algo, seed, ...)."""
-    if env == "gridworld":
+    """Default Config for an env and preset (by the env's family); `top` sets top-level fields (env, algo, ...)."""
+    if env_family(env) == "gridworld":
         train = TrainConfig(
             num_envs=64, horizon=20, iterations=300, warmup_iters=10, gamma=0.9, buffer_size=64 * 20 * 50,
             eval_episodes=1000, iters_per_chunk=10, checkpoint_every=5,

@@ -19,11 +19,20 @@ from mairl_jax.demo_format import Demonstrations
 EXPERTS_DIR = Path(__file__).resolve().parent.parent / "experiments" / "experts"
 
 
+# Every option a run can give an env factory: the env takes those its registration names (EnvInfo.options).
+RUN_OPTIONS = {
+    "reward_map": lambda cfg: cfg.reward_map,
+    "episode_length": lambda cfg: cfg.demo_steps,  # the env's episode length is the run's (GridWorld)
+    "gamma": lambda cfg: cfg.train.gamma,  # the discount of the env's built-in soft-optimal expert
+    "backend": lambda cfg: physics_backend(cfg),
+    "differentiable": lambda cfg: cfg.train.gradient == "sim",
+}
+
+
 def make_env(cfg: Config):
-    """The env of a config."""
-    if cfg.env == "gridworld":
-        return registry.make("gridworld", reward_map=cfg.reward_map, episode_length=cfg.demo_steps)
-    return registry.make(cfg.env, backend=physics_backend(cfg), differentiable=cfg.train.gradient == "sim")
+    """The env of a config, built with the run options its registration names."""
+    options = registry.info(cfg.env).options
+    return registry.make(cfg.env, **{name: RUN_OPTIONS[name](cfg) for name in options})
 
 
 def make_eval_env(cfg: Config, env):
@@ -41,15 +50,15 @@ def physics_backend(cfg: Config) -> str:
     return "mjx" if cfg.train.gradient == "sim" or jax.default_backend() != "cpu" else "native"
 
 
+def generates_demos(cfg: Config, env) -> bool:
+    """No --demos and the env has a built-in expert (GridWorld, pointmass): its demonstrations are generated."""
+    return cfg.demos is None and hasattr(env, "generate_demos")
+
+
 def expert_demos(cfg: Config, env) -> Demonstrations:
-    """Demonstrations: cfg.demos if given; GridWorld generates them from the soft-VI expert (seeded)."""
+    """Demonstrations: cfg.demos if given, else the env's built-in expert's (seeded), else the shipped file."""
     spec = env.spec
-    if cfg.demos is None and cfg.env == "gridworld":
-        from envs import gridworld as gw
-        episodes = gw.sample_episodes(gw.expert_policy(env, cfg.train.gamma), env, cfg.demo_seed,
-                                      cfg.demo_episodes, cfg.demo_steps)
-        return data.from_episodes("gridworld", episodes)
-    if cfg.demos is None and hasattr(env, "generate_demos"):  # envs with a built-in expert generate their demos
+    if generates_demos(cfg, env):
         return env.generate_demos(cfg.demo_seed, cfg.demo_episodes)
     path = cfg.demos or EXPERTS_DIR / f"{cfg.env}.npz"
     if cfg.demos is None and not path.exists():
@@ -63,21 +72,18 @@ def expert_demos(cfg: Config, env) -> Demonstrations:
 
 
 def load_expert(cfg: Config, out_dir: Path | None):
-    """(env, demos, expert transitions [M]); GridWorld's generated demos are also written to out_dir/demos.npz."""
+    """(env, demos, expert transitions [M]); generated demos are also written to out_dir/demos.npz."""
     env = make_env(cfg)
     demos = expert_demos(cfg, env)
-    if cfg.env == "gridworld" and out_dir is not None:
+    if generates_demos(cfg, env) and out_dir is not None:
         data.save(Path(out_dir) / "demos.npz", demos)
     return env, demos, data.to_transitions(demos)
 
 
 def reference_returns(cfg: Config, env, demos: Demonstrations, key) -> tuple[float, float]:
-    """(expert_return, random_return) on the same evaluator as the policy (GridWorld) or from the expert's meta."""
+    """(expert_return, random_return): the env's built-in expert on the policy's evaluator, else from the expert's
+    meta file (MuJoCo), else the demonstrations' own returns."""
     rand = float(np.mean(evaluate.random_returns(env, key, cfg.train.eval_episodes)))
-    if cfg.env == "gridworld":
-        from envs import gridworld as gw
-        act = evaluate.tabular_act_fn(gw.expert_policy(env, cfg.train.gamma))
-        return float(np.mean(evaluate.episode_returns(env, act, key, cfg.train.eval_episodes))), rand
     if hasattr(env, "expert_act_fn"):
         return float(np.mean(evaluate.episode_returns(env, env.expert_act_fn(), key, cfg.train.eval_episodes))), rand
     meta = EXPERTS_DIR / f"{cfg.env}_meta.json"

@@ -36,6 +36,11 @@ class Policy:
     act_dim: int
     discrete: bool
 
+    @classmethod
+    def for_env(cls, cfg: PolicyConfig, env) -> "Policy":
+        """The policy of `env` (its EnvSpec's act_dim and discrete)."""
+        return cls(cfg, env.spec.act_dim, env.spec.discrete)
+
     @property
     def net(self) -> _PolicyNet:
         return _PolicyNet(self.cfg, self.act_dim if self.discrete else 2 * self.act_dim)

@@ -39,7 +39,7 @@ def _airl_score(cfg: Config, kind: str) -> Callable:
 
 
 def _gail_score(cfg: Config, kind: str) -> Callable:
-    from mairl_jax.baselines.gail import GailDiscriminator
+    from mairl_jax.baselines.gail_discriminator import GailDiscriminator
 
     disc = GailDiscriminator(cfg.disc)
     return lambda p, o, a, o2, term: disc.reward(p, o, a)

@@ -1,7 +1,9 @@
 """The run directory around the checkpoints: `prepare_dir` creates it and guards its config.json.
 
     <run_dir>/config.json     the config the run was made with (`write_config`); a rerun with another config is
-                              refused with the diff (`check_config`, ConfigMismatchError) unless --force-new
+                              refused with the diff (`check_config`, ConfigMismatchError) unless --force-new,
+                              except a raised train.iterations (EXTENDABLE): the run continues from its last
+                              checkpoint; `finished_summary` tells a rerun of a finished run that it has nothing to do
     <run_dir>/checkpoints/    checkpoint.CheckpointStore
     <run_dir>/metrics.jsonl, summary.json, ...   the run's outputs (cleared by --force-new)
 """
@@ -12,13 +14,14 @@ import json
 import os
 import shutil
 from pathlib import Path
-from typing import Any
+from typing import Any, Optional
 
 from mairl_jax.config import Config, to_dict
 from mairl_jax.fsio import atomic_write_text, one_line
 
 _CONFIG = "config.json"
 _MISSING = object()
+EXTENDABLE = ("train.iterations",)  # config keys a rerun may raise: the run goes on from its last checkpoint
 
 
 class ConfigMismatchError(ValueError):
@@ -52,16 +55,22 @@ def _show(value: Any) -> str:
     return json.dumps(value, sort_keys=True)
 
 
-def check_config(run_dir: str | os.PathLike, config: dict) -> None:
-    """Raise ConfigMismatchError if run_dir/config.json differs from `config`.
+def _raised(old: Any, new: Any) -> bool:
+    numbers = tuple(type(x) in (int, float) for x in (old, new))
+    return all(numbers) and new > old
+
+
+def check_config(run_dir: str | os.PathLike, config: dict, extendable: tuple[str, ...] = ()) -> dict[str, tuple]:
+    """Raise ConfigMismatchError if run_dir/config.json differs from `config`, except for raised `extendable` keys.
 
     Both sides are compared after a JSON round trip (so tuples equal lists);
     the message lists every differing dotted key as ``old -> new``. A missing
-    config.json passes.
+    config.json passes. Returns {dotted key: (old, new)} of the extendable keys
+    whose value `config` raises (nothing else may differ then).
     """
     path = Path(run_dir) / _CONFIG
     if not path.exists():
-        return
+        return {}
     try:
         saved = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as e:
@@ -70,9 +79,13 @@ def check_config(run_dir: str | os.PathLike, config: dict) -> None:
         ) from e
     current = json.loads(json.dumps(config))
     if saved == current:
-        return
+        return {}
     old = _flatten(saved) if isinstance(saved, dict) else {"": saved}
     new = _flatten(current)
+    changed = {key: (old.get(key, _MISSING), new.get(key, _MISSING)) for key in old.keys() | new.keys()
+               if old.get(key, _MISSING) != new.get(key, _MISSING)}
+    if all(key in extendable and _raised(*values) for key, values in changed.items()):
+        return changed
     lines = [
         f"  {key}: {_show(old.get(key, _MISSING))} -> {_show(new.get(key, _MISSING))}"
         for key in sorted(old.keys() | new.keys())
@@ -84,20 +97,44 @@ def check_config(run_dir: str | os.PathLike, config: dict) -> None:
 
 
 def prepare_dir(run_dir, record: dict, force_new: bool, outputs=("metrics.jsonl", "summary.json"),
-                write: bool = True) -> Path:
-    """Creates run_dir; refuses a changed `record` (config.json) unless force_new, which clears the old run."""
+                write: bool = True, extendable: tuple[str, ...] = ()) -> Path:
+    """Creates run_dir; refuses a changed `record` (config.json) unless force_new, which clears the old run, or
+    the change only raises `extendable` keys (then the run is extended: config.json takes the new values)."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     if force_new:
         shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)
         for name in (_CONFIG, *outputs):
             (run_dir / name).unlink(missing_ok=True)
-    check_config(run_dir, record)
+    raised = check_config(run_dir, record, extendable)
+    if raised:
+        what = ", ".join(f"{key} {old} -> {new}" for key, (old, new) in sorted(raised.items()))
+        print(f"extending the run in {run_dir}: {what} (continuing from its last checkpoint)", flush=True)
     if write:
         write_config(run_dir, record)
     return run_dir
 
 
+def run_record(cfg: Config) -> dict:
+    """What config.json of a single run holds: the config (force_new is how to run, not what)."""
+    return to_dict(dataclasses.replace(cfg, force_new=False))
+
+
 def prepare_run_dir(cfg: Config) -> Path:
-    """The run dir of one run (config.json = the config); see prepare_dir."""
-    return prepare_dir(cfg.run_dir, to_dict(dataclasses.replace(cfg, force_new=False)), cfg.force_new)
+    """The run dir of one run (config.json = run_record); a raised train.iterations extends it; see prepare_dir."""
+    return prepare_dir(cfg.run_dir, run_record(cfg), cfg.force_new, extendable=EXTENDABLE)
+
+
+def finished_summary(cfg: Config) -> Optional[dict]:
+    """summary.json of cfg.run_dir when it holds a run of exactly cfg that finished all cfg.train.iterations
+    (a rerun has nothing to do); None otherwise (no run, another config, stopped early, --force-new)."""
+    run_dir = Path(cfg.run_dir)
+    if cfg.force_new or not (run_dir / "summary.json").is_file():
+        return None
+    try:
+        check_config(run_dir, run_record(cfg))
+        summary = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
+    except (ConfigMismatchError, OSError, ValueError):
+        return None  # the run itself reports what is wrong
+    done = isinstance(summary, dict) and isinstance(summary.get("iterations"), int)
+    return summary if done and summary["iterations"] >= cfg.train.iterations else None

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import dataclasses
 import errno
-import inspect
 import math
 import os
 import typing
@@ -94,6 +93,7 @@ FIELDS: dict[str, tuple[Predicate, Any]] = {
     "policy.min_log_std": finite(),
     "policy.max_log_std": finite(),
     "policy.gumbel_tau": positive(),
+    "policy.bc_batch": int_at_least(1),
     "disc.hidden": int_at_least(1),
     "disc.depth": int_at_least(0),
     "disc.lr": positive(),
@@ -137,21 +137,13 @@ def flag(path: str) -> str:
 
 
 def env_takes(env: str, option: str) -> bool:
-    """True if the registered factory of `env` names `option` as a parameter (e.g. 'reward_map').
-
-    A factory taking only **kwargs (the brax envs) takes no optional input of its own.
-    """
+    """True if registered env `env` takes run option `option` (e.g. 'reward_map'; registry.EnvInfo.options)."""
     from envs import registry
 
-    registry.names()  # loads the built-in envs
-    factory = registry._FACTORIES.get(env)  # noqa: SLF001  (no public accessor; see docs of this module)
-    if factory is None:
-        return False
     try:
-        params = inspect.signature(factory).parameters
-    except (TypeError, ValueError):
+        return option in registry.info(env).options
+    except ValueError:  # an unknown env (reported by the `env` field's own check)
         return False
-    return option in params and params[option].kind is not inspect.Parameter.VAR_KEYWORD
 
 
 def _reward_map_rule(cfg: Config) -> Optional[str]:

@@ -15,7 +15,8 @@ import pytest
 from envs import gridworld as gw
 from envs.base import EnvSpec, EnvState, StepOut
 from mairl_jax import data, evaluate, normalizer
-from mairl_jax.baselines import bc, dispatch, gail, gan_gcl, mgail
+from mairl_jax.baselines import adversarial_ppo as gail
+from mairl_jax.baselines import bc, dispatch, gan_gcl, mgail
 from mairl_jax.baselines.ppo import Ppo, gae, ppo_config
 from mairl_jax.policy import Policy
 from mairl_jax.inputs import expert_demos, make_env

@@ -1,14 +1,15 @@
-"""GAIL and AIRL with a PPO generator (algos `gail`, `airl`), plus the adversarial-PPO loop GAN-GCL reuses.
+"""The adversarial-PPO harness: a PPO generator (baselines/ppo.py) against a discriminator, for GAIL and AIRL
+(algos `gail`, `airl`) and, with its own critic, GAN-GCL (gan_gcl.py).
 
 One iteration: PPO collects T steps of N envs -> K_D discriminator minibatch updates on B policy transitions
 (from this iteration's rollout) and B expert transitions -> PPO update on the reward of the updated, frozen
-discriminator. During the first train.warmup_iters iterations only D trains.
+discriminator. During the first train.warmup_iters iterations only D trains. A discriminator enters through an
+`AdversarialCritic` (init, loss, reward, learned_reward):
 
-- GAIL: D(s, a) = sigmoid(l(s, a)), an MLP on [s, a]; BCE with expert label 1; reward -log(1 - D) = softplus(l),
-  minus alpha log pi (GAIL's causal-entropy term, alpha = train.entropy_weight; 0 disables it).
-  D's output is no reward estimate (at the optimum D = 1/2 everywhere): no reward recovery is reported.
-- AIRL: the core's AirlDiscriminator (g(s) or g(s, a) by --reward-input, shaping h) trained with the core's
-  trainer.disc_loss; reward = discriminator.generator_reward(f, log pi, alpha = train.entropy_weight);
+- GAIL (`GailCritic`): gail_discriminator.GailDiscriminator; reward softplus(l) (or l), minus alpha log pi
+  (GAIL's causal-entropy term, alpha = train.entropy_weight; 0 disables it). No reward recovery is reported.
+- AIRL (`AirlCritic`): the core's AirlDiscriminator (g(s) or g(s, a) by --reward-input, shaping h) trained with the
+  core's trainer.disc_loss; reward = discriminator.generator_reward(f, log pi, alpha = train.entropy_weight);
   the reported reward is g of the moving average of D's parameters (disc.ema), as for MAIRL.
 """
 from __future__ import annotations
@@ -16,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Protocol
 
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import optax
@@ -26,10 +26,10 @@ from envs.base import Env
 from mairl_jax import evaluate, normalizer
 from mairl_jax.baselines.dispatch import Harness, bind_data, run_loop, start
 from mairl_jax.baselines.ppo import Ppo, PpoState, ppo_config
-from mairl_jax.config import Config, DiscConfig
+from mairl_jax.baselines.gail_discriminator import GailDiscriminator, gail_loss
+from mairl_jax.config import Config, DiscConfig, env_family
 from mairl_jax.data import sample as sample_expert
-from mairl_jax.discriminator import AirlDiscriminator, bce_loss, disc_metrics, generator_reward, input_grad_penalty, perturb
-from mairl_jax.networks import MLP
+from mairl_jax.discriminator import AirlDiscriminator, generator_reward, perturb
 from mairl_jax.optim import guarded_step
 from mairl_jax.policy import Policy
 from mairl_jax.trainer import disc_loss as airl_disc_loss
@@ -62,68 +62,11 @@ PRESETS = {
     # it (-1.1): GAIL keeps a small causal-entropy weight.
     ("gail", "continuous", "*"): {"train": {"entropy_weight": 0.1}, "disc": {"gail_reward": "logit"}},
 }
-# PPO settings that are not Config fields, per (algo, env); anything else takes PpoConfig's defaults.
+# PPO settings that are not Config fields, per (algo, env family); anything else takes PpoConfig's defaults.
 PPO_SETTINGS = {
     ("gail", "gridworld"): dict(ent_coef=0.01, epochs=4, minibatches=4),
     ("airl", "gridworld"): dict(ent_coef=0.0, epochs=4, minibatches=4),  # the entropy is in the reward (alpha)
 }
-
-
-# --- discriminators --------------------------------------------------------------------------------------
-class _GailNet(nn.Module):
-    cfg: DiscConfig
-
-    @nn.compact
-    def __call__(self, obs_n, act_n):
-        return MLP(self.cfg.hidden, self.cfg.depth, 1)(jnp.concatenate([obs_n, act_n], -1))[..., 0]
-
-
-@dataclasses.dataclass(frozen=True)
-class GailDiscriminator:
-    """D(s, a) = sigmoid(logit(s, a)) (probability of the expert); inputs normalised [..., do], [..., da].
-
-    Also exposes the core's discriminator interface (f, g, h, gamma) with f = g = the GAIL reward and h = 0, so
-    that rollout.network_fns / tabular_fns replay it unchanged (MGAIL).
-    """
-
-    cfg: DiscConfig
-    gamma: float = 0.0  # unused: no shaping term
-
-    @property
-    def net(self) -> _GailNet:
-        return _GailNet(self.cfg)
-
-    def init(self, key: jax.Array, obs_dim: int, act_dim: int):
-        return self.net.init(key, jnp.zeros((obs_dim,)), jnp.zeros((act_dim,)))
-
-    def logit(self, params, obs_n, act_n) -> jax.Array:
-        """[...]: log D - log(1 - D)."""
-        return self.net.apply(params, obs_n, act_n)
-
-    def reward(self, params, obs_n, act_n) -> jax.Array:
-        """The generator reward [...]: -log(1 - D) = softplus(logit) (GAIL's), or the logit (cfg.gail_reward)."""
-        l = self.logit(params, obs_n, act_n)
-        return jax.nn.softplus(l) if self.cfg.gail_reward == "softplus" else l
-
-    def f(self, params, obs_n, act_n, next_obs_n, term) -> jax.Array:
-        return self.reward(params, obs_n, act_n)
-
-    def g(self, params, obs_n, act_n) -> jax.Array:
-        return self.reward(params, obs_n, act_n)
-
-    def h(self, params, obs_n) -> jax.Array:
-        return jnp.zeros(obs_n.shape[:-1])
-
-
-def gail_loss(params, disc: GailDiscriminator, norm, pol: Transitions, exp: Transitions):
-    """BCE of D on B policy [B] and B expert [B] transitions (expert label 1). Returns (loss, metrics)."""
-    logit_fn = lambda o, a: disc.logit(params, o, a)
-    l_exp = logit_fn(norm.obs(exp.obs), norm.act(exp.act))
-    l_pol = logit_fn(norm.obs(pol.obs), norm.act(pol.act))
-    loss = bce_loss(l_exp, l_pol)
-    if disc.cfg.grad_penalty > 0:
-        loss = loss + disc.cfg.grad_penalty * input_grad_penalty(logit_fn, norm.obs(exp.obs), norm.act(exp.act))
-    return loss, disc_metrics(loss, l_exp, l_pol)
 
 
 def disc_batches(key: jax.Array, rollout: Rollout, expert: Transitions, batch: int, norm, cfg: DiscConfig):
@@ -279,7 +222,7 @@ def adversarial_harness(cfg: Config, env: Env, expert: Transitions, critic, titl
 
     expert: transitions [M] (the normaliser); disc_data: what critic.loss takes as expert data (default: expert).
     """
-    policy = Policy(cfg.policy, env.spec.act_dim, env.spec.discrete)
+    policy = Policy.for_env(cfg.policy, env)
     algo = AdversarialPpo(cfg, Ppo(ppo_config(cfg, **ppo_settings), policy, env), critic)
     spec = env.spec
     learned = None
@@ -297,8 +240,8 @@ def adversarial_harness(cfg: Config, env: Env, expert: Transitions, critic, titl
 
 def harness(cfg: Config, env: Env, expert: Transitions) -> Harness:
     """GAIL or AIRL (by cfg.algo) for the host loop (loop.train)."""
-    settings = PPO_SETTINGS.get((cfg.algo, cfg.env), {})
-    policy = Policy(cfg.policy, env.spec.act_dim, env.spec.discrete)
+    settings = PPO_SETTINGS.get((cfg.algo, env_family(cfg.env)), {})
+    policy = Policy.for_env(cfg.policy, env)
     if cfg.algo == "gail":
         critic = GailCritic(GailDiscriminator(cfg.disc), cfg.disc.batch, cfg.train.entropy_weight)
         return adversarial_harness(cfg, env, expert, critic, "GAIL", settings)

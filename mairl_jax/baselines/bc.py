@@ -1,6 +1,6 @@
 """Behavioural cloning: maximum likelihood of the expert's actions under the core's Policy networks.
 
-One iteration = one Adam step (lr = policy.lr) on the mean NLL of disc.batch expert transitions drawn with
+One iteration = one Adam step (lr = policy.lr) on the mean NLL of policy.bc_batch expert transitions drawn with
 replacement. No env interaction (env_steps stays 0); no learned reward.
 """
 from __future__ import annotations
@@ -23,13 +23,15 @@ from mairl_jax.optim import guarded_step
 from mairl_jax.policy import Policy
 from mairl_jax.types import Transitions
 
-# (algo, env, preset) -> {section: {field: value}} (see dispatch.with_preset)
+# (algo, env or family, preset) -> {section: {field: value}} (see dispatch.with_preset)
+_CONTINUOUS_TRAIN = {"iterations": 5000, "iters_per_chunk": 500}
 PRESETS = {
     ("bc", "gridworld", "paper"): {"train": {"iterations": 2000, "iters_per_chunk": 200},
-                                   "disc": {"batch": 256}},
+                                   "policy": {"bc_batch": 256}},
     ("bc", "gridworld", "tiny"): {"train": {"iterations": 600, "iters_per_chunk": 200, "eval_episodes": 200},
-                                  "disc": {"batch": 256}},
-    ("bc", "continuous", "*"): {"train": {"iterations": 5000, "iters_per_chunk": 500}},
+                                  "policy": {"bc_batch": 256}},
+    ("bc", "continuous", "tiny"): {"train": _CONTINUOUS_TRAIN, "policy": {"bc_batch": 32}},
+    ("bc", "continuous", "*"): {"train": _CONTINUOUS_TRAIN},
 }
 
 
@@ -56,7 +58,7 @@ class Bc:
 
     @property
     def policy(self) -> Policy:
-        return Policy(self.cfg.policy, self.env.spec.act_dim, self.env.spec.discrete)
+        return Policy.for_env(self.cfg.policy, self.env)
 
     @property
     def tx(self):
@@ -72,7 +74,7 @@ class Bc:
     def update(self, state: BcState, expert: Transitions):
         """One Adam step on B expert transitions. Returns (state, metrics)."""
         key, k = jax.random.split(state.key)
-        batch = sample_expert(k, expert, self.cfg.disc.batch)
+        batch = sample_expert(k, expert, self.cfg.policy.bc_batch)
         (_, m), grads = jax.value_and_grad(bc_loss, has_aux=True)(state.policy_params, self.policy, state.norm, batch)
         params, opt, _ = guarded_step(self.tx, state.policy_params, state.opt, grads)
         return state.replace(policy_params=params, opt=opt, key=key, iteration=state.iteration + 1), m

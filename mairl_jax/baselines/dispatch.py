@@ -6,8 +6,10 @@ config.json, metrics.jsonl, checkpoints/, demos.npz (GridWorld), learning_curve.
 GridWorld reward_heatmaps.png plus reward_pearson / reward_epic where the method learns a reward.
 
 Presets: the CLI builds a Config from `config.preset_config` (MAIRL's defaults). A baseline replaces the
-fields it tunes (`PRESETS` in its module, keyed (algo, env, preset), (algo, env, "*") or (algo, "continuous", "*")) wherever the Config still holds that MAIRL default, so a field
-given on the command line wins (unless it is given with exactly the MAIRL default value).
+fields it tunes (`PRESETS` in its module, keyed (algo, env, preset), (algo, env, "*"), (algo, family, preset)
+or (algo, family, "*"), the first found; family: the env's registered preset family) wherever the Config still
+holds that MAIRL default, so a field given on the command line wins (unless it is given with exactly the MAIRL
+default value).
 """
 from __future__ import annotations
 
@@ -16,14 +18,14 @@ import importlib
 import inspect
 from typing import Callable
 
-from mairl_jax.config import Config, preset_config
+from mairl_jax.config import Config, env_family, preset_config
 from mairl_jax.inputs import load_expert
 from mairl_jax.loop import Harness, train
 from mairl_jax.rundir import prepare_run_dir
 
 # algo -> module under mairl_jax.baselines exposing run(cfg) -> summary
 _MODULES = {
-    "bc": "bc", "gail": "gail", "airl": "gail", "mgail": "mgail", "gan_gcl": "gan_gcl",
+    "bc": "bc", "gail": "adversarial_ppo", "airl": "adversarial_ppo", "mgail": "mgail", "gan_gcl": "gan_gcl",
     "maxent_irl": "tabular_runner", "lp_irl": "tabular_runner",
 }
 ALGOS = tuple(_MODULES)
@@ -46,9 +48,9 @@ def with_preset(cfg: Config) -> Config:
     """Applies the baseline preset of (cfg.algo, cfg.env, cfg.preset) to the fields still at MAIRL's default."""
     module = importlib.import_module(f"mairl_jax.baselines.{_MODULES[cfg.algo]}")
     presets = getattr(module, "PRESETS", {})
-    kind = "gridworld" if cfg.env == "gridworld" else "continuous"  # the two families preset_config knows
+    kind = env_family(cfg.env)
     overrides = presets.get((cfg.algo, cfg.env, cfg.preset)) or presets.get((cfg.algo, cfg.env, "*")) or \
-        presets.get((cfg.algo, kind, "*"), {})
+        presets.get((cfg.algo, kind, cfg.preset)) or presets.get((cfg.algo, kind, "*"), {})
     default = preset_config(cfg.env, cfg.preset)
     changes = {}
     for section, fields in overrides.items():

@@ -25,9 +25,9 @@ from flax import struct
 
 from envs.base import Env
 from mairl_jax.baselines.dispatch import Harness, run_loop, start
-from mairl_jax.baselines.gail import PRESETS as _GAIL_PRESETS
-from mairl_jax.baselines.gail import adversarial_harness
-from mairl_jax.config import Config, DiscConfig
+from mairl_jax.baselines.adversarial_ppo import PRESETS as _GAIL_PRESETS
+from mairl_jax.baselines.adversarial_ppo import adversarial_harness
+from mairl_jax.config import Config, DiscConfig, env_family
 from mairl_jax.demo_format import Demonstrations
 from mairl_jax.discriminator import bce_loss, disc_metrics, generator_reward
 from mairl_jax.networks import MLP
@@ -75,7 +75,7 @@ class _CostNet(nn.Module):
 
 @dataclasses.dataclass(frozen=True)
 class GanGclCritic:
-    """The trajectory-level discriminator as an AdversarialCritic of gail.AdversarialPpo."""
+    """The trajectory-level discriminator as an AdversarialCritic of adversarial_ppo.AdversarialPpo."""
 
     cfg: DiscConfig
     policy: Policy
@@ -129,9 +129,9 @@ class GanGclCritic:
 
 
 def harness(cfg: Config, env: Env, demos: Demonstrations, expert) -> Harness:
-    policy = Policy(cfg.policy, env.spec.act_dim, env.spec.discrete)
+    policy = Policy.for_env(cfg.policy, env)
     critic = GanGclCritic(cfg.disc, policy, cfg.train.horizon, cfg.train.num_envs, cfg.train.entropy_weight)
-    return adversarial_harness(cfg, env, expert, critic, "GAN-GCL", PPO_SETTINGS.get((cfg.algo, cfg.env), {}),
+    return adversarial_harness(cfg, env, expert, critic, "GAN-GCL", PPO_SETTINGS.get((cfg.algo, env_family(cfg.env)), {}),
                                disc_data=expert_segments(demos))
 
 

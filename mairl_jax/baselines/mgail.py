@@ -2,7 +2,7 @@
 
 `Mgail` is the core trainer (`trainer.Mairl`: collection, ring buffer, K_F model updates, pathwise policy
 gradient through the learned dynamics in `train.gradient` mode) with its discriminator swapped: D(s, a) is
-the GAIL MLP of gail.py trained by BCE (no log pi in the logit), and the replayed reward is
+the GAIL MLP of gail_discriminator.py trained by BCE (no log pi in the logit), and the replayed reward is
 f = -log(1 - D(s, a)) = softplus(logit), to which rollout.model_objective adds -alpha log pi
 (alpha = train.entropy_weight). As for GAIL, D's output is no reward estimate: no reward recovery is reported.
 """
@@ -14,7 +14,7 @@ import functools
 import jax
 
 from mairl_jax.baselines.dispatch import Harness, run_loop, start
-from mairl_jax.baselines.gail import GailDiscriminator, gail_loss
+from mairl_jax.baselines.gail_discriminator import GailDiscriminator, gail_loss
 from mairl_jax.config import Config
 from mairl_jax.runner import trainer_harness
 from mairl_jax.state import TrainState

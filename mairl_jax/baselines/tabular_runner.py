@@ -3,7 +3,7 @@
 The reward r [S] comes from baselines.tabular (MaxEnt IRL by soft value iteration, or Ng & Russell's LP);
 the evaluated policy is the soft-optimal policy of r under the expert's own model (soft value iteration,
 gamma = train.gamma, temperature 1); the mean-action return is that of its greedy (argmax) policy.
-Known dynamics, no env interaction: env_steps = 0. GridWorld only.
+Known dynamics, no env interaction: env_steps = 0. Tabular envs only (registry.EnvInfo.tabular: GridWorld).
 """
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ import numpy as np
 from flax import struct
 
 from envs import gridworld as gw
+from envs import registry
 from mairl_jax import evaluate
 from mairl_jax.baselines import tabular
 from mairl_jax.baselines.dispatch import start
@@ -42,8 +43,10 @@ def _act_fn(state: TabularState, deterministic: bool):
 
 def run(cfg: Config) -> dict:
     """Fits the reward from the demonstrations, evaluates its soft-optimal policy, writes the run directory."""
-    if cfg.env != "gridworld":
-        raise RunError(f"{cfg.algo} is a tabular method: GridWorld only (got --env {cfg.env})")
+    if not registry.info(cfg.env).tabular:
+        tabular_envs = [n for n in registry.names() if registry.info(n).tabular]
+        raise ValueError(f"--algo {cfg.algo}: a tabular method, for tabular envs ({', '.join(tabular_envs)}); "
+                         f"got --env {cfg.env}")
     cfg, env, demos, _ = start(cfg)
     episodes = [(*demos.episode(i), bool(demos.terminated[i])) for i in range(demos.num_episodes)]
     t0 = time.time()
