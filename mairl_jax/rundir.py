@@ -86,11 +86,7 @@ def check_config(run_dir: str | os.PathLike, config: dict, extendable: tuple[str
                if old.get(key, _MISSING) != new.get(key, _MISSING)}
     if all(key in extendable and _raised(*values) for key, values in changed.items()):
         return changed
-    lines = [
-        f"  {key}: {_show(old.get(key, _MISSING))} -> {_show(new.get(key, _MISSING))}"
-        for key in sorted(old.keys() | new.keys())
-        if old.get(key, _MISSING) != new.get(key, _MISSING)
-    ]
+    lines = [f"  {key}: {_show(was)} -> {_show(now)}" for key, (was, now) in sorted(changed.items())]
     raise ConfigMismatchError(
         f"run dir {run_dir} was made with another config (use --force-new to start over):\n" + "\n".join(lines)
     )
