@@ -3,11 +3,13 @@
     python -m experiments.ur5_expert --env ur5_reach [--episodes 50] [--eval-episodes 500] [--seed 0]
 
 Reach expert: a damped least-squares IK step (envs/ur5_kinematics.ik_step) toward fingertip + (target -
-fingertip) read from the observation, the error capped at STEP_CAP per step, a null-space pull toward the start
-posture, divided by the env's 0.3 rad action scale and scaled down as a whole vector if any component exceeds 1;
-wrist_3 (which cannot move the fingertip) turns with the base. Grasp expert (ur5_grasp): the same IK toward a
-waypoint chosen from the observation: above the object (HOVER m over its top, lower as it aligns) -> onto its
-top, suction on once within SUCTION_ON m -> straight up to LIFT_Z once attached.
+fingertip) read from the observation, the error capped at STEP_CAP per step (a steady approach: median arrival
+at step ~43 of 100, so the demonstrations cover the motion and not only the arm at rest at its target), a
+null-space pull toward the start posture, divided by the env's 0.3 rad action scale and scaled down as a whole
+vector if any component exceeds 1; wrist_3 (which cannot move the fingertip) turns with the base.
+Grasp expert (ur5_grasp): the same IK toward a waypoint chosen from the observation: above the object (HOVER m
+over its top, lower as it aligns) -> onto its top, suction on (+0.5) once within SUCTION_ON m -> straight up to
+LIFT_Z once attached.
 
 Writes experiments/experts/ENV.npz (the project's demonstration format, mairl_jax/data.py; recorded through the
 MJX env, the env MAIRL trains on by default on a GPU) and ENV_meta.json: the demos' success rate, the expert's
@@ -30,7 +32,7 @@ from envs import registry, ur5
 from envs import ur5_kinematics as kin
 
 EXPERTS = Path(__file__).resolve().parent / "experts"
-STEP_CAP = 0.15  # m: the largest fingertip error one IK step aims to remove
+STEP_CAP = 0.012  # m: the largest fingertip error one IK step aims to remove (a slow, steady approach)
 HOVER = 0.06  # m above the object's top
 DESCENT = 3.0  # waypoint height over the top per m of horizontal error (capped at HOVER)
 SUCTION_ON = 0.03  # m from the object's top: suction on
@@ -73,9 +75,10 @@ def grasp_waypoint(obs: jax.Array) -> tuple[jax.Array, jax.Array]:
 
 
 def grasp_action(obs: jax.Array) -> jax.Array:
-    """The grasp expert: obs [21] -> action [7] (joints, then suction +1 on / -1 off)."""
+    """The grasp expert: obs [21] -> action [7] (joints, then suction +0.5 on / -0.5 off)."""
     goal, suction = grasp_waypoint(obs)
-    return jnp.concatenate([joint_action(obs[:6], goal), jnp.where(suction, 1.0, -1.0)[None]])
+    # +-0.5: the env only reads the sign; interior values keep a tanh-squashed policy able to match them
+    return jnp.concatenate([joint_action(obs[:6], goal), jnp.where(suction, 0.5, -0.5)[None]])
 
 
 def act_fn(env_name: str):
