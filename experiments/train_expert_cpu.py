@@ -52,7 +52,8 @@ the recorded s_{t+1} (meta sim_check_one_step; the obs does not carry the solver
 halfcheetah expert, 50k transitions, max 5.5e-3, mean 3.2e-5; ant, whose 1-iteration solve depends strongly
 on the warmstart: max 14, mean 1.6e-2).
 
-PPO (train_ppo): numpy env, jitted JAX update (one call per iteration: num_epochs x num_minibatches Adam steps
+PPO (train_ppo): the project's PPO (mairl_jax.baselines.ppo: gae, ppo_objective, minibatch_epochs) on this
+script's numpy env loop and networks, one jitted update per iteration (num_epochs x num_minibatches Adam steps
 in a lax.scan). Gaussian policy with state-independent log std, actions clipped to [-1, 1] for the env (the
 log-prob is of the unclipped sample), deterministic policy = clip(mean); tanh MLPs (64, 64) for policy and
 value, orthogonal init; observation normalisation (running mean/std, clipped to +-10, saved with the params and
@@ -242,6 +243,8 @@ def build_fns(cfg: PPOConfig):
     import jax.numpy as jnp
     import optax
 
+    from mairl_jax.baselines import ppo
+
     tx = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.scale_by_adam(eps=1e-5))
 
     @jax.jit
@@ -256,53 +259,44 @@ def build_fns(cfg: PPOConfig):
         return _mlp(params["value"], obs_norm)[:, 0]
 
     def loss_fn(params, b):
-        mu = _mlp(params["policy"], b["obs"])
-        logp = _gaussian_logp(mu, params["log_std"], b["act"])
-        ratio = jnp.exp(logp - b["logp"])
-        adv = (b["adv"] - b["adv"].mean()) / (b["adv"].std() + 1e-8)
-        pg = -jnp.mean(jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps) * adv))
+        """mairl_jax.baselines.ppo's objective on this trainer's networks (closed-form Gaussian entropy)."""
+        logp = _gaussian_logp(_mlp(params["policy"], b["obs"]), params["log_std"], b["act"])
         v = _mlp(params["value"], b["obs"])[:, 0]
-        v_loss = 0.5 * jnp.mean(jnp.square(v - b["ret"]))
         entropy = jnp.sum(params["log_std"] + 0.5 * np.log(2 * np.pi * np.e))
-        loss = pg + cfg.value_cost * v_loss - cfg.entropy_cost * entropy
-        approx_kl = jnp.mean((ratio - 1) - (logp - b["logp"]))
-        return loss, dict(policy_loss=pg, value_loss=v_loss, entropy=entropy, approx_kl=approx_kl,
-                          clip_frac=jnp.mean(jnp.abs(ratio - 1) > cfg.clip_eps))
+        loss, m = ppo.ppo_objective(logp, b["logp"], b["adv"], v, b["ret"], entropy, cfg.clip_eps, cfg.value_cost,
+                                    cfg.entropy_cost)
+        return loss, {"policy_loss" if k == "pg_loss" else k: x for k, x in m.items()}
+
+    grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
 
     @jax.jit
     def update(params, opt_state, batch, key, lr):
-        n = batch["obs"].shape[0]
-        mb = n // cfg.num_minibatches
-
-        def minibatch(carry, idx):
+        def minibatch(carry, b):  # one Adam step at the annealed learning rate lr
             params, opt_state = carry
-            b = jax.tree_util.tree_map(lambda x: x[idx], batch)
-            (_, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, b)
+            (_, aux), grads = grad_fn(params, b)
             upd, opt_state = tx.update(grads, opt_state, params)
-            params = jax.tree_util.tree_map(lambda p, u: p - lr * u, params, upd)
-            return (params, opt_state), aux
+            return (jax.tree_util.tree_map(lambda p, u: p - lr * u, params, upd), opt_state), aux
 
-        def epoch(carry, k):
-            perm = jax.random.permutation(k, n)[: mb * cfg.num_minibatches].reshape(cfg.num_minibatches, mb)
-            return jax.lax.scan(minibatch, carry, perm)
-
-        (params, opt_state), aux = jax.lax.scan(epoch, (params, opt_state), jax.random.split(key, cfg.num_epochs))
+        (params, opt_state), aux = ppo.minibatch_epochs(minibatch, (params, opt_state), batch, key, cfg.num_epochs,
+                                                        cfg.num_minibatches)
         return params, opt_state, jax.tree_util.tree_map(jnp.mean, aux)
 
     return act, value, update, tx
 
 
 def gae(rew, val, next_val, done, gamma, lam):
-    """[T, N] arrays -> (advantages, returns). next_val[t] = V(s_{t+1}) of the same episode (ignored where
-    done[t]; truncation bootstraps are already folded into rew)."""
-    adv = np.zeros_like(rew)
-    last = np.zeros(rew.shape[1], rew.dtype)
-    for t in range(rew.shape[0] - 1, -1, -1):
-        nonterminal = 1.0 - done[t]
-        delta = rew[t] + gamma * next_val[t] * nonterminal - val[t]
-        last = delta + gamma * lam * nonterminal * last
-        adv[t] = last
-    return adv, adv + val
+    """[T, N] numpy arrays -> (advantages, returns) [T, N] in their dtype, by mairl_jax.baselines.ppo.gae.
+
+    next_val[t] = V(s_{t+1}) of the same episode (ignored where done[t]: truncation bootstraps are already
+    folded into rew, so every done stops the recursion and zeroes the bootstrap, as a termination does there).
+    """
+    import jax
+
+    from mairl_jax.baselines import ppo
+
+    with jax.enable_x64(np.asarray(rew).dtype == np.float64):  # float64 inputs stay float64 (tests compare to 1e-10)
+        adv, ret = ppo.gae(rew, val, next_val, done, np.zeros_like(done), gamma, lam)
+        return np.asarray(adv), np.asarray(ret)
 
 
 def policy_params(params: dict, obs_rms: RunningMeanStd) -> dict:

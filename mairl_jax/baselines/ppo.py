@@ -1,4 +1,6 @@
-"""PPO in pure JAX, generic over the env interface (envs/base.py): the generator of GAIL, AIRL and GAN-GCL.
+"""PPO in pure JAX, generic over the env interface (envs/base.py): the generator of GAIL, AIRL and GAN-GCL, and
+the PPO of the CPU expert trainer (experiments/train_expert_cpu.py: its own numpy env loop and networks, this
+module's `gae`, `ppo_objective` and `minibatch_epochs`).
 
 The policy is the core's `Policy` (categorical over one-hot actions for discrete envs, through its
 `log_prob`/`logits`; Gaussian, optionally tanh-squashed, for continuous ones); the value function is an MLP
@@ -112,6 +114,43 @@ def gae(reward, value, next_value, term, trunc, gamma: float, lam: float):
     return adv, adv + value
 
 
+def ppo_objective(logp, logp_old, adv, value, ret, ent, clip: float, vf_coef: float, ent_coef: float,
+                  normalize_adv: bool = True):
+    """PPO's loss on one minibatch: clipped surrogate + vf_coef * value MSE - ent_coef * entropy.
+
+    logp, logp_old, adv, value, ret: [B] (log pi of the batch's actions now and at collection, advantages, V now,
+    returns); ent: [] the policy's entropy estimate. Returns (loss [], metrics {pg_loss, value_loss, entropy,
+    approx_kl, clip_frac}).
+    """
+    log_ratio = logp - logp_old
+    ratio = jnp.exp(log_ratio)
+    if normalize_adv:
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    pg = -jnp.mean(jnp.minimum(ratio * adv, jnp.clip(ratio, 1.0 - clip, 1.0 + clip) * adv))
+    v_loss = 0.5 * jnp.mean((value - ret) ** 2)
+    loss = pg + vf_coef * v_loss - ent_coef * ent
+    metrics = {"pg_loss": pg, "value_loss": v_loss, "entropy": ent, "approx_kl": jnp.mean((ratio - 1.0) - log_ratio),
+               "clip_frac": jnp.mean(jnp.abs(ratio - 1.0) > clip)}
+    return loss, metrics
+
+
+def minibatch_epochs(step: Callable, carry, batch: dict, key: jax.Array, epochs: int, minibatches: int):
+    """`epochs` passes over `batch` (leaves [S, ...]), each in `minibatches` random minibatches of S / minibatches.
+
+    step(carry, minibatch) -> (carry, metrics) (e.g. one Adam step). Returns (carry, metrics [epochs, minibatches]).
+    """
+    size = jax.tree.leaves(batch)[0].shape[0]
+    if size % minibatches:
+        raise ValueError(f"ppo: the batch ({size}) must be divisible by minibatches ({minibatches})")
+
+    def epoch(carry, k):
+        perm = jax.random.permutation(k, size)
+        batches = jax.tree.map(lambda x: x[perm].reshape(minibatches, size // minibatches, *x.shape[1:]), batch)
+        return jax.lax.scan(step, carry, batches)
+
+    return jax.lax.scan(epoch, carry, jax.random.split(key, epochs))
+
+
 def entropy(policy: Policy, params, obs_n, eps):
     """Per-sample entropy (discrete: exact; continuous: reparameterised -log pi of a = act(obs, eps)) [...]."""
     if policy.discrete:
@@ -124,20 +163,11 @@ def ppo_loss(params, policy: Policy, value_net: _ValueNet, cfg: PpoConfig, batch
     """Clipped surrogate + value MSE - entropy bonus on one minibatch (leaves [B, ...]). Returns (loss, metrics)."""
     obs_n = batch["obs_n"]
     logp = policy.log_prob(params["policy"], obs_n, batch["act"])
-    log_ratio = logp - batch["logp_old"]
-    ratio = jnp.exp(log_ratio)
-    adv = batch["adv"]
-    if cfg.normalize_adv:
-        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-    pg = -jnp.mean(jnp.minimum(ratio * adv, jnp.clip(ratio, 1.0 - cfg.clip, 1.0 + cfg.clip) * adv))
     v = value_net.apply(params["value"], obs_n)
-    v_loss = 0.5 * jnp.mean((v - batch["ret"]) ** 2)
     ent = jnp.mean(entropy(policy, params["policy"], obs_n, batch["eps"]))
-    loss = pg + cfg.vf_coef * v_loss - cfg.ent_coef * ent
-    metrics = {"ppo_pg_loss": pg, "ppo_value_loss": v_loss, "ppo_entropy": ent,
-               "ppo_approx_kl": jnp.mean((ratio - 1.0) - log_ratio),
-               "ppo_clip_frac": jnp.mean(jnp.abs(ratio - 1.0) > cfg.clip)}
-    return loss, metrics
+    loss, m = ppo_objective(logp, batch["logp_old"], batch["adv"], v, batch["ret"], ent, cfg.clip, cfg.vf_coef,
+                            cfg.ent_coef, cfg.normalize_adv)
+    return loss, {f"ppo_{k}": x for k, x in m.items()}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -179,8 +209,6 @@ class Ppo:
         c, norm = self.cfg, state.norm
         t, n = reward.shape
         size = t * n
-        if size % c.minibatches:
-            raise ValueError(f"ppo: N*T ({size}) must be divisible by minibatches ({c.minibatches})")
         obs_n, next_n = norm.obs(rollout.obs), norm.obs(rollout.next_obs)
         value = self.value_net.apply(state.value_params, obs_n)
         next_value = self.value_net.apply(state.value_params, next_n)
@@ -197,14 +225,9 @@ class Ppo:
             updates, opt = self.tx.update(grads, opt, params)
             return (optax.apply_updates(params, updates), opt), m
 
-        def epoch(carry, key):
-            perm = jax.random.permutation(key, size)
-            batches = jax.tree.map(lambda x: x[perm].reshape(c.minibatches, size // c.minibatches, *x.shape[1:]), flat)
-            return jax.lax.scan(minibatch, carry, batches)
-
         key, k_ep = jax.random.split(state.key)
         params = {"policy": state.policy_params, "value": state.value_params}
-        (params, opt), m = jax.lax.scan(epoch, (params, state.opt), jax.random.split(k_ep, c.epochs))
+        (params, opt), m = minibatch_epochs(minibatch, (params, state.opt), flat, k_ep, c.epochs, c.minibatches)
         state = state.replace(policy_params=params["policy"], value_params=params["value"], opt=opt, key=key,
                               iteration=state.iteration + 1)
         return state, {**jax.tree.map(jnp.mean, m), "ppo_reward": jnp.mean(reward)}
