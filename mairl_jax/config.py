@@ -69,9 +69,10 @@ class DynamicsConfig:
     """Attention: token width."""
     heads: int = 4
     """Attention: heads (d_k = d_v = d_model / heads)."""
-    embedding: Literal["mlp", "affine"] = "affine"
+    embedding: Literal["mlp", "affine"] = "mlp"
     """Attention: `mlp` = the paper's separate two-layer Q, K, V embeddings and two-layer decoder; `affine` = one
-    affine token embedding per token kind, projected by the attention's own Q/K/V matrices, one-layer decoder."""
+    affine token embedding per token kind, projected by the attention's own Q/K/V matrices, one-layer decoder (the
+    default before; same pointmass returns, worse d F / d a on HalfCheetah: docs/RESULTS.md, Dynamics models)."""
     hidden: int = 32
     """MLP / GRU / token-decoder hidden width."""
     lr: float = 1e-4
