@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments import table2_mujoco as t2
-from experiments.table1_gridworld import RESULTS, ROOT, _fmt, device, git_commit, label
+from experiments.table1_gridworld import RESULTS, ROOT, device, git_commit
 
 ENVS = ("ur5_reach", "ur5_grasp")
 METHODS = (("mairl", "s,a"), ("bc", "s"), ("mgail", "s,a"), ("gail", "s,a"), ("airl", "s,a"))
@@ -39,6 +39,12 @@ METHODS = (("mairl", "s,a"), ("bc", "s"), ("mgail", "s,a"), ("gail", "s,a"), ("a
 PAPER = {"expert": (100, 100), "MGAIL(s,a)": (45, 14), "GAIL(s,a)": (35, 13), "AIRL(s,a)": (36, 10),
          "MAIRL(s,a)": (52, 21)}
 STATS = ("return_mean", "return_mean_action", "wall_s", "env_steps")
+NAMES = {"mairl": "MAIRL", "mgail": "MGAIL", "gail": "GAIL", "airl": "AIRL", "bc": "BC"}
+
+
+def label(algo: str, reward_input: str) -> str:
+    """The paper's name of a method: MAIRL(s,a), ..., BC (no reward input)."""
+    return "BC" if algo == "bc" else f"{NAMES[algo]}({reward_input})"
 
 
 def command(env: str, algo: str, ri: str, seed, rdir, args) -> list[str]:
@@ -124,7 +130,7 @@ def env_table(env: str, records: list[dict], meta: dict) -> str:
         name = r["method"] + (f" ({len(r['seeds'])}/{len(r['seeds']) + len(r['failed'])} seeds)"
                               if r.get("failed") else "")
         steps = "-" if not steps else f"{steps['mean']:.0f}"
-        wall = "-" if not r.get("wall_s") else _fmt(r["wall_s"], 0)
+        wall = "-" if not r.get("wall_s") else f"{r['wall_s']['mean']:.0f}"
         lines.append(f"| {name} | {_pct(r['return_mean'])} | {_pct(r['return_mean_action'])} | "
                      f"{'-' if paper is None else paper[col]} | {steps} | {wall} |")
     notes = [f"- {r['method']}: scripted controller / uniform random actions over {r['episodes']} episodes "

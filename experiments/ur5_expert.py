@@ -87,9 +87,19 @@ def act_fn(env_name: str):
     return lambda obs, key: jax.vmap(single)(obs)
 
 
-def record(env, key: jax.Array, episodes: int):
-    """Expert episodes through env.step: (obs [E, L+1, do], act [E, L, da], rew [E, L]) numpy."""
-    act = act_fn(env.spec.name)
+def noisy(act, noise: float, joints: int = 6):
+    """act_fn plus N(0, noise^2) on the joint components, clipped to [-1, 1] (the suction sign is kept)."""
+    def fn(obs, key):
+        a = act(obs, key)
+        eps = noise * jax.random.normal(key, a.shape).at[..., joints:].set(0.0)
+        return jnp.clip(a + eps, -1.0, 1.0)
+    return fn
+
+
+def record(env, key: jax.Array, episodes: int, noise: float = 0.0):
+    """Expert episodes through env.step: (obs [E, L+1, do], act [E, L, da], rew [E, L]) numpy; noise: std of
+    Gaussian noise on the joint actions (0: the deterministic expert)."""
+    act = act_fn(env.spec.name) if noise == 0 else noisy(act_fn(env.spec.name), noise)
 
     def run(key):
         states = jax.vmap(env.reset)(jax.random.split(key, episodes))
@@ -122,29 +132,34 @@ def main(argv=None) -> int:
     p.add_argument("--eval-episodes", type=int, default=500)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out-dir", default=str(EXPERTS))
+    p.add_argument("--noise", type=float, default=0.0, help="std of action noise on the joints while recording "
+                   "(writes ENV_noisy.npz / ENV_noisy_meta.json)")
+    p.add_argument("--backend", choices=("mjx", "native"), default="mjx", help="env the demos are recorded on")
     args = p.parse_args(argv)
     from mairl_jax import data, evaluate
 
     t0 = time.time()
-    mjx_env, native = registry.make(args.env, backend="mjx"), registry.make(args.env, backend="native")
+    native = registry.make(args.env, backend="native")
+    demo_env = native if args.backend == "native" else registry.make(args.env, backend="mjx")
     key = jax.random.PRNGKey(args.seed)
-    obs, act, rew = record(mjx_env, key, args.episodes)
+    obs, act, rew = record(demo_env, key, args.episodes, args.noise)
     demos = data.from_episodes(args.env, [(obs[i], act[i], rew[i], False) for i in range(args.episodes)])
     out = Path(args.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    data.save(out / f"{args.env}.npz", demos)
+    stem = args.env + ("_noisy" if args.noise else "")
+    data.save(out / f"{stem}.npz", demos)
     k_eval = jax.random.fold_in(key, 1)
     rand = success_rate(native, k_eval, args.eval_episodes, evaluate.random_act_fn(native.spec))
     meta = {
         "env": args.env, "expert": "scripted IK (experiments/ur5_expert.py)", "episodes": args.episodes,
-        "demo_success": float(rew.sum(1).mean()), "demo_backend": "mjx",
+        "demo_success": float(rew.sum(1).mean()), "demo_backend": args.backend, "demo_noise": args.noise,
         "expert_return": {"mean": success_rate(native, k_eval, args.eval_episodes), "episodes": args.eval_episodes,
                           "backend": "native"},
         "random_return": {"mean": rand, "episodes": args.eval_episodes, "backend": "native"},
         "command": "python -m experiments.ur5_expert " + " ".join(argv if argv is not None else sys.argv[1:]),
         "wall_s": round(time.time() - t0, 1),
     }
-    (out / f"{args.env}_meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+    (out / f"{stem}_meta.json").write_text(json.dumps(meta, indent=2) + "\n")
     print(json.dumps(meta, indent=2))
     return 0
 

@@ -1,6 +1,7 @@
 """UR5 reach / grasp (envs/ur5.py, ur5_reach.py, ur5_grasp.py): kinematics vs DH, action clipping and bounds,
 success, suction attach and release, the scripted experts, the shipped demos, tiny MAIRL runs through the CLI."""
 import json
+import sys
 from pathlib import Path
 
 import jax
@@ -9,11 +10,14 @@ import mujoco
 import numpy as np
 import pytest
 
+from conftest import ROOT
 from envs import registry, ur5
 from envs import ur5_kinematics as kin
 from mairl_jax import data
 
-EXPERTS = Path(__file__).resolve().parent.parent / "experiments" / "experts"
+if str(ROOT) not in sys.path:  # experiments/ is not an installed package
+    sys.path.insert(0, str(ROOT))
+EXPERTS = ROOT / "experiments" / "experts"
 DIMS = {"ur5_reach": (15, 6), "ur5_grasp": (21, 7)}
 
 
@@ -131,3 +135,20 @@ def test_tiny_mairl_run_through_the_cli(name, run_cli, tmp_path):
     # normalised inputs keep D and F sane (a constant demo dimension once gave disc_loss 5e4, model_err 3e5)
     assert rows and all(r["disc_loss"] < 20 and r["model_err_1"] < 100 for r in rows)
     assert s["rollout_html"] and "<html" in (tmp_path / "rollout.html").read_text()[:2000].lower()
+
+
+def test_table3_plan_and_table(tmp_path):
+    from experiments import table3_ur5 as t3
+
+    args = t3.parse_args(["--seeds", "2", "--budget", "5", "--runs-dir", str(tmp_path), "--",
+                          "--policy.action-bound", "tanh"])
+    jobs = t3.plan(args)
+    assert len(jobs) == 2 * 5 * 2 and {j[1] for j in jobs} == {"mairl", "bc", "mgail", "gail", "airl"}
+    cmd = jobs[0][-1]
+    assert cmd[cmd.index("--train.max-minutes") + 1] == "5.0" and cmd[-2:] == ["--policy.action-bound", "tanh"]
+    assert cmd[cmd.index("--train.eval-episodes") + 1] == "100"
+    summaries = [{"return_mean": 0.5, "return_mean_action": 0.75, "wall_s": 10.0, "env_steps": 800}]
+    rec = t3.aggregate("ur5_reach", "mairl", "s,a", summaries, [0], "cmd", [])
+    meta = {"eval_episodes": 100, "seeds": [0], "commit": "abc", "device": "cpu"}
+    table = t3.env_table("ur5_reach", t3.reference_records("ur5_reach") + [rec], meta)
+    assert "| MAIRL(s,a) | 50 ± 0 | 75 ± 0 | 52 | 800 | 10 |" in table and "| expert | 100 ± 0 |" in table
