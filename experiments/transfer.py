@@ -53,14 +53,19 @@ def source_config(name: str, preset: str, seed: int, root: Path) -> Config:
     return dispatch.config_for(algo, "gridworld", preset, reward_input=reward_input, seed=seed, run_dir=run_dir)
 
 
-def train_source(cfg: Config) -> dict:
-    """The source run's summary (trains it unless its summary.json exists)."""
+def train_source(cfg: Config, partial: bool = False) -> dict:
+    """The source run's summary (trains it unless its summary.json exists). partial: a run stopped before the end
+    (checkpoints, no summary) is used as it is; its newest metrics.jsonl row stands in for the summary."""
     from mairl_jax import runner
     from mairl_jax.baselines import dispatch
 
-    summary = Path(cfg.run_dir) / "summary.json"
-    if summary.exists():
-        return json.loads(summary.read_text())
+    run_dir = Path(cfg.run_dir)
+    if (run_dir / "summary.json").exists():
+        return json.loads((run_dir / "summary.json").read_text())
+    if partial and (run_dir / "metrics.jsonl").exists():
+        last = json.loads((run_dir / "metrics.jsonl").read_text().strip().splitlines()[-1])
+        return {"partial_source_iteration": last["iteration"], "reward_pearson": last.get("reward_pearson"),
+                "return_mean": last["return_mean"]}
     return runner.run(cfg) if cfg.algo == "mairl" else dispatch.runner_for(cfg.algo)(cfg)
 
 
@@ -122,7 +127,15 @@ def references(env, source_env, gamma: float, key, episodes: int) -> dict:
     old = evaluate.tabular_act_fn(gw.expert_policy(source_env, gamma))
     return {"expert": true_returns(env, expert, key, episodes),
             "random": true_returns(env, evaluate.random_act_fn(env.spec), key, episodes),
-            "source_expert": true_returns(env, old, key, episodes)}
+            "source_expert": true_returns(env, old, key, episodes),
+            "expert_greedy": greedy_expert_return(env, gamma, key, episodes)}
+
+
+def greedy_expert_return(env, gamma: float, key, episodes: int) -> float:
+    """The changed-dynamics expert's argmax policy (what the mean-action scores compare with; it can beat the
+    temperature-1 soft expert, so normalized mean-action returns above 1 are possible)."""
+    pi = gw.expert_policy(env, gamma)
+    return true_returns(env, evaluate.tabular_act_fn(np.eye(pi.shape[1])[pi.argmax(1)]), key, episodes)
 
 
 def score(env, policy, params, norm, refs: dict, key, episodes: int) -> dict:
@@ -135,16 +148,18 @@ def score(env, policy, params, norm, refs: dict, key, episodes: int) -> dict:
     return out
 
 
-def transfer_one(name: str, args, seed: int, env, refs: dict) -> dict:
+def transfer_one(name: str, args, seed: int, env, refs: dict, save=lambda row: None) -> dict:
     """Source summary, reward recovery and the two learners' scores of one source and seed."""
     from mairl_jax.inputs import load_expert
 
     src_cfg = source_config(name, args.preset, seed, Path(args.root))
-    summary = train_source(src_cfg)
+    summary = train_source(src_cfg, args.partial_sources)
     r = reward.load(src_cfg.run_dir)
     _, _, expert = load_expert(src_cfg, None)
     row = {"source_normalized_return": summary.get("normalized_return"),
-           "source_reward_pearson": summary.get("reward_pearson")}
+           "source_reward_pearson": summary.get("reward_pearson"), "source_return": summary.get("return_mean")}
+    if "partial_source_iteration" in summary:
+        row["partial_source_iteration"] = summary["partial_source_iteration"]
     key = jax.random.PRNGKey(10_000 + seed)
     for learner in args.learners:
         t0 = time.time()
@@ -156,18 +171,22 @@ def transfer_one(name: str, args, seed: int, env, refs: dict) -> dict:
                         "wall_s": round(time.time() - t0, 1)}
         print(f"{name} seed {seed} {learner}: normalized {row[learner]['normalized_mean_action']:.3f} (mean action) "
               f"{row[learner]['normalized_stochastic']:.3f} (stochastic)", flush=True)
+        save(row)  # after every learner: a long run stopped later keeps what it measured
     return row
 
 
 def aggregate(rows: dict, learners) -> dict:
-    """{source: {learner: {mean, std of normalized_mean_action / _stochastic over seeds}}}."""
+    """{source: {learner: {mean_action / stochastic: {mean, std, seeds} of the normalized returns}}} over the seeds
+    that ran that learner."""
     out = {}
     for name, by_seed in rows.items():
         out[name] = {}
         for learner in learners:
             for tag in ("mean_action", "stochastic"):
-                vals = [r[learner][f"normalized_{tag}"] for r in by_seed.values()]
-                out[name].setdefault(learner, {})[tag] = {"mean": float(np.mean(vals)), "std": float(np.std(vals))}
+                vals = [r[learner][f"normalized_{tag}"] for r in by_seed.values() if learner in r]
+                if vals:
+                    out[name].setdefault(learner, {})[tag] = {"mean": float(np.mean(vals)), "std": float(np.std(vals)),
+                                                              "seeds": len(vals)}
     return out
 
 
@@ -181,13 +200,25 @@ def git_commit() -> str:
 def merge(paths, out: Path) -> dict:
     """One record from transfer JSONs of the same setting run as separate processes (e.g. one per source)."""
     records = [json.loads(Path(p).read_text()) for p in paths]
-    keys = ("blocked", "preset", "references")
-    if any(r[k] != records[0][k] for r in records for k in keys):
+    keys = ("blocked", "preset", "references")  # must agree (the greedy expert is recomputed where missing)
+    setting = lambda r: (r["blocked"], r["preset"], {k: v for k, v in r["references"].items() if k != "expert_greedy"})
+    if any(setting(r) != setting(records[0]) for r in records):
         raise SystemExit(f"error: --merge files differ in {', '.join(keys)}")
-    rows = {name: runs for r in records for name, runs in r["runs"].items()}
+    rows: dict = {}
+    for r in records:  # the same source and seed in several files (e.g. one per learner): their rows join
+        for name, runs in r["runs"].items():
+            for seed, row in runs.items():
+                rows.setdefault(name, {}).setdefault(seed, {}).update(row)
+    refs = records[0]["references"]
+    if "expert_greedy" not in refs:  # files written before it was recorded
+        env = gw.make_gridworld(blocked=tuple(records[0]["blocked"]))
+        gamma = preset_config("gridworld", records[0]["preset"]).train.gamma
+        refs = {**refs, "expert_greedy": greedy_expert_return(env, gamma, jax.random.PRNGKey(99), 1000)}
+    greedy_norm = (refs["expert_greedy"] - refs["random"]) / (refs["expert"] - refs["random"])
     learners = sorted({k for runs in rows.values() for row in runs.values() for k in row if k in LEARNERS})
-    record = {**records[0], "command": [r["command"] for r in records], "commit": [r["commit"] for r in records],
-              "runs": rows, "summary": aggregate(rows, learners), "wall_s": [r["wall_s"] for r in records]}
+    record = {**records[0], "references": refs, "expert_greedy_normalized": greedy_norm,
+              "command": [r["command"] for r in records], "commit": [r["commit"] for r in records],
+              "runs": rows, "wall_s": [r["wall_s"] for r in records], "summary": aggregate(rows, learners)}
     out.write_text(json.dumps(record, indent=1) + "\n")
     return record
 
@@ -204,6 +235,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--eval-episodes", type=int, default=1000)
     ap.add_argument("--root", default="runs/transfer", help="source run dirs")
     ap.add_argument("--out", default="docs/results/transfer.json")
+    ap.add_argument("--partial-sources", action="store_true",
+                    help="use a source run stopped early (checkpoints, no summary.json) as it is")
     ap.add_argument("--merge", nargs="+", default=None, help="combine these transfer JSONs into --out (no runs)")
     args = ap.parse_args(argv)
     if args.merge:
@@ -216,18 +249,29 @@ def main(argv=None) -> dict:
     refs = references(env, source_env, gamma, jax.random.PRNGKey(99), args.eval_episodes)
     print(f"changed GridWorld (blocked {args.blocked}): expert {refs['expert']:.3f}, random {refs['random']:.3f}, "
           f"source expert unchanged {refs['source_expert']:.3f}", flush=True)
-    rows = {name: {str(seed): transfer_one(name, args, seed, env, refs) for seed in args.seeds}
-            for name in args.sources}
-    record = {"command": "python -m experiments.transfer " + " ".join(sys.argv[1:] if argv is None else argv),
-              "commit": git_commit(), "env": "gridworld", "blocked": args.blocked, "preset": args.preset,
-              "references": refs, "source_expert_normalized": (refs["source_expert"] - refs["random"]) /
-              (refs["expert"] - refs["random"]), "summary": aggregate(rows, args.learners), "runs": rows,
-              "wall_s": round(time.time() - t0, 1)}
+    rows: dict = {}
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(record, indent=1) + "\n")
+
+    def write() -> dict:
+        done = sorted({k for runs in rows.values() for row in runs.values() for k in row if k in LEARNERS})
+        record = {"command": "python -m experiments.transfer " + " ".join(sys.argv[1:] if argv is None else argv),
+                  "commit": git_commit(), "env": "gridworld", "blocked": args.blocked, "preset": args.preset,
+                  "references": refs, "source_expert_normalized": (refs["source_expert"] - refs["random"]) /
+                  (refs["expert"] - refs["random"]), "expert_greedy_normalized": (refs["expert_greedy"] -
+                  refs["random"]) / (refs["expert"] - refs["random"]),
+                  "summary": aggregate(rows, done), "runs": rows,
+                  "wall_s": round(time.time() - t0, 1)}
+        out.write_text(json.dumps(record, indent=1) + "\n")
+        return record
+
+    for name in args.sources:
+        for seed in args.seeds:
+            rows.setdefault(name, {})[str(seed)] = {}
+            save = lambda row, name=name, seed=seed: (rows[name].__setitem__(str(seed), dict(row)), write())
+            transfer_one(name, args, seed, env, refs, save)
     print(f"wrote {out}", flush=True)
-    return record
+    return write()
 
 
 if __name__ == "__main__":
