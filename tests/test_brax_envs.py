@@ -1,7 +1,7 @@
 """BraxEnv (envs/brax_envs.py) on CPU: shapes, auto-reset semantics, cheap-reset equivalence, sim gradients.
 
 MJX compiles take 15-40 s each on the 2-core CPU, so the compiled functions are built once per module and
-shared; the batch is 2 envs. Slow tests (PPO smoke run of experiments.train_expert, ant termination) run only
+shared; the batch is 2 envs. Slow tests (PPO smoke run of experiments.train_expert, ant termination, the sim gradient through a scan) run only
 with MAIRL_SLOW_TESTS=1.
 """
 from __future__ import annotations
@@ -138,6 +138,7 @@ def test_to_html(hc):
         assert to_html(hc.env, [hc.states[0]]) is None  # batched states: graceful None, not an exception
 
 
+@SLOW  # ~175 CPU-s of compile; the fast suite has the same check inside MAIRL: test_mujoco_modes.py[ant-sim]
 def test_sim_gradient_through_scan_is_finite_and_nonzero():
     env = BraxEnv("halfcheetah", differentiable=True, episode_length=1000)
     assert env.spec.differentiable
