@@ -16,9 +16,9 @@ docs/results/table3.json (per (env, method): mean and std over seeds of both suc
 seconds; per-seed values; the command; commit; device; plus the expert and random rows from
 experiments/experts/ENV_meta.json), docs/results/table3.md (one table per env, with the paper's real-robot
 numbers beside ours), table3_curves_ENV.png (success over env steps: stochastic-policy evaluation every chunk,
-mean and min-max band over seeds) and, per env, rollout_ENV_success.html / rollout_ENV_failure.html: mean-action
-episodes of the first seed's MAIRL(s,a) policy (mairl_jax.actor.load; the first successful and the first failed
-of up to 64 test episodes; missing if that policy never / always succeeds).
+mean and min-max band over seeds) and, per env, rollout_ENV_{mairl,bc}_{success,failure}.html: mean-action
+episodes of the first seed's MAIRL(s,a) and BC policies (experiments/ur5_rollouts.py, mairl_jax.actor.load; the
+first successful and the first failed of 64 test episodes; missing where that policy never / always succeeds).
 """
 from __future__ import annotations
 
@@ -133,8 +133,9 @@ def env_table(env: str, records: list[dict], meta: dict) -> str:
         wall = "-" if not r.get("wall_s") else f"{r['wall_s']['mean']:.0f}"
         lines.append(f"| {name} | {_pct(r['return_mean'])} | {_pct(r['return_mean_action'])} | "
                      f"{'-' if paper is None else paper[col]} | {steps} | {wall} |")
-    notes = [f"- {r['method']}: scripted controller / uniform random actions over {r['episodes']} episodes "
-             f"({r['source']})" for r in records if "source" in r]
+    what = {"expert": "the scripted IK controller", "random": "uniform random actions"}
+    notes = [f"- {r['method']}: {what[r['method']]}, {r['episodes']} episodes ({r['source']})"
+             for r in records if "source" in r]
     notes += [f"- FAILED: {r['method']} seed {f['seed']} (exit {f['returncode']}): "
               f"{(f['stderr_tail'] or [''])[-1]}" for r in records for f in r.get("failed", [])]
     return "\n".join(lines + [""] + notes) + "\n"
@@ -170,9 +171,8 @@ def write_outputs(records: list[dict], args) -> str:
     out.write_text(json.dumps({**meta, "records": records}, indent=2) + "\n")
     for env in args.envs:
         learning_curves(env, args, out.with_name(f"table3_curves_{env}.png"))
-        if ("mairl", "s,a") in args.methods and args.seed_list:
-            print(ur5_rollouts.write(t2.run_dir(args.runs_dir, env, "mairl", "s,a", args.seed_list[0]), out.parent,
-                                     env))
+        for a, ri in [m for m in (("mairl", "s,a"), ("bc", "s")) if m in args.methods][: args.rollouts]:
+            print(ur5_rollouts.write(t2.run_dir(args.runs_dir, env, a, ri, args.seed_list[0]), out.parent, env, a))
     table = "\n".join(env_table(env, [r for r in records if r["env"] == env], meta) for env in args.envs)
     out.with_suffix(".md").write_text(table)
     return table
@@ -194,6 +194,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--out", default=str(RESULTS / "table3.json"))
     p.add_argument("--plot-only", action="store_true", help="only rewrite the outputs from --runs-dir's summaries")
     p.add_argument("--dry-run", action="store_true", help="print the commands and exit")
+    p.add_argument("--rollouts", type=int, default=2, help="rollout html of the first N of MAIRL(s,a), BC (0: none)")
     args = p.parse_args(argv[:cut])
     args.extra = argv[cut + 1:]
     args.envs = [e for e in args.envs.split(",") if e]

@@ -1,6 +1,6 @@
-"""rollout_ENV_success.html / rollout_ENV_failure.html: a trained UR5 policy's successful and failed episodes.
+"""rollout_ENV_TAG_success.html / rollout_ENV_TAG_failure.html: a trained UR5 policy's successful and failed episodes.
 
-    python -m experiments.ur5_rollouts RUN_DIR OUT_DIR [--env ur5_reach] [--episodes 64]
+    python -m experiments.ur5_rollouts RUN_DIR OUT_DIR [--env ur5_reach] [--tag mairl] [--episodes 64]
 
 The run's policy (mairl_jax.actor.load) acts with its mean action in `episodes` test episodes (seed 123); the
 first episode that succeeds and the first that fails are rendered with brax's html viewer (envs/brax_envs.py;
@@ -33,7 +33,7 @@ def record(env, act, key: jax.Array, episodes: int):
     return jax.jit(run)(key)
 
 
-def write(run_dir, out_dir, env_name: str, episodes: int = 64) -> str:
+def write(run_dir, out_dir, env_name: str, tag: str = "mairl", episodes: int = 64) -> str:
     """Writes the two html files into out_dir; returns a one-line report."""
     from envs.brax_envs import save_html
 
@@ -54,9 +54,9 @@ def write(run_dir, out_dir, env_name: str, episodes: int = 64) -> str:
             continue
         # every step but the last shows the stepped state; the last step's state is already the next reset
         ep = jax.tree.map(lambda x, i=int(idx[0]): np.asarray(x[:-1, i]), states)
-        path = Path(out_dir) / f"rollout_{env_name}_{kind}.html"
+        path = Path(out_dir) / f"rollout_{env_name}_{tag}_{kind}.html"
         report.append(f"{path}: episode {idx[0]}" if save_html(str(path), env, ep) else f"{kind}: render failed")
-    return f"{env_name} ({success.mean():.2f} success of {episodes}): " + "; ".join(report)
+    return f"{env_name} {tag} ({success.mean():.2f} success of {episodes}): " + "; ".join(report)
 
 
 def main(argv=None) -> int:
@@ -64,9 +64,10 @@ def main(argv=None) -> int:
     p.add_argument("run_dir")
     p.add_argument("out_dir")
     p.add_argument("--env", default="ur5_reach")
+    p.add_argument("--tag", default="mairl", help="method name in the file names")
     p.add_argument("--episodes", type=int, default=64)
     args = p.parse_args(argv)
-    print(write(args.run_dir, args.out_dir, args.env, args.episodes))
+    print(write(args.run_dir, args.out_dir, args.env, args.tag, args.episodes))
     return 0
 
 
