@@ -1,8 +1,8 @@
 """UR5 reach / grasp (envs/ur5.py, ur5_reach.py, ur5_grasp.py): kinematics vs DH, action clipping and bounds,
 success, suction attach and release, the scripted experts, the shipped demos, tiny MAIRL runs through the CLI."""
 import json
+import os
 import sys
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -19,6 +19,7 @@ if str(ROOT) not in sys.path:  # experiments/ is not an installed package
     sys.path.insert(0, str(ROOT))
 EXPERTS = ROOT / "experiments" / "experts"
 DIMS = {"ur5_reach": (15, 6), "ur5_grasp": (21, 7)}
+SLOW = pytest.mark.skipif(not os.environ.get("MAIRL_SLOW_TESTS"), reason="slow (set MAIRL_SLOW_TESTS=1)")
 
 
 def test_model_fingertip_matches_dh_forward_kinematics():
@@ -120,7 +121,8 @@ def test_shipped_demos_are_valid(name):
     assert np.all(np.abs(demos.act) <= 1.0)
 
 
-@pytest.mark.parametrize("name", sorted(DIMS))
+# reach always; grasp (the same harness path, another ~60 s of compile) with MAIRL_SLOW_TESTS=1
+@pytest.mark.parametrize("name", ["ur5_reach", pytest.param("ur5_grasp", marks=SLOW)])
 def test_tiny_mairl_run_through_the_cli(name, run_cli, tmp_path):
     res = run_cli("--env", name, "--preset", "tiny", "--reward-input", "s,a", "--seed", "0", "--backend", "native",
                   "--run-dir", str(tmp_path))
