@@ -1,10 +1,11 @@
 """rollout_ENV_TAG_success.html / rollout_ENV_TAG_failure.html: a trained UR5 policy's successful and failed episodes.
 
-    python -m experiments.ur5_rollouts RUN_DIR OUT_DIR [--env ur5_reach] [--tag mairl] [--episodes 64]
+    python -m experiments.ur5_rollouts RUN_DIR|expert OUT_DIR [--env ur5_reach] [--tag mairl] [--episodes 64]
 
-The run's policy (mairl_jax.actor.load) acts with its mean action in `episodes` test episodes (seed 123); the
-first episode that succeeds and the first that fails are rendered with brax's html viewer (envs/brax_envs.py;
-the target / object marker bodies are placed by the env). A missing kind is reported, not invented.
+The run's policy (mairl_jax.actor.load; RUN_DIR `expert`: the scripted expert) acts with its mean action in
+`episodes` test episodes (seed 123); the first episode that succeeds and the first that fails are rendered
+with brax's html viewer (envs/brax_envs.py; the target / object marker bodies are placed by the env). A missing
+kind is reported, not invented.
 """
 from __future__ import annotations
 
@@ -37,15 +38,20 @@ def write(run_dir, out_dir, env_name: str, tag: str = "mairl", episodes: int = 6
     """Writes the two html files into out_dir; returns a one-line report."""
     from envs.brax_envs import save_html
 
-    try:
-        from mairl_jax import actor
+    if run_dir == "expert":  # the scripted controller (experiments/ur5_expert.py)
+        from experiments import ur5_expert
 
-        pi = actor.load(run_dir)
-    except Exception as err:  # a missing run or an older checkout without actor.load: say so, write nothing
-        return f"rollouts of {run_dir}: not written ({type(err).__name__}: {err})"
+        act = lambda obs, f=ur5_expert.act_fn(env_name): f(obs, None)
+    else:
+        try:
+            from mairl_jax import actor
+
+            act = actor.load(run_dir).mode
+        except Exception as err:  # a missing run or an older checkout without actor.load: say so, write nothing
+            return f"rollouts of {run_dir}: not written ({type(err).__name__}: {err})"
     backend = "native" if jax.default_backend() == "cpu" else "mjx"
     env = registry.make(env_name, backend=backend)
-    states, rew = record(env, pi.mode, jax.random.PRNGKey(123), episodes)
+    states, rew = record(env, act, jax.random.PRNGKey(123), episodes)
     success = np.asarray(rew).sum(0) > 0
     report = []
     for kind, idx in (("success", np.flatnonzero(success)), ("failure", np.flatnonzero(~success))):
