@@ -27,8 +27,10 @@ train: venv
 	$(BIN)/python -m mairl_jax.cli --env $(ENV) --algo $(ALGO) --reward-input $(REWARD) --seed $(SEED) --run-dir $(RUN_DIR) $(ARGS)
 
 test: venv
-	# pytest exit 5 (nothing collected) is a failure here, as is any other non-zero code.
-	JAX_PLATFORMS=cpu $(BIN)/python -m pytest tests $(ARGS)
+	# pytest exit 5 (nothing collected) is a failure here, as is any other non-zero code. Two workers: most tests
+	# are single-threaded XLA compiles; the wall-clock budget tests run alone afterwards, on an otherwise idle machine.
+	JAX_PLATFORMS=cpu $(BIN)/python -m pytest -n 2 --dist loadfile -m "not wall_clock" tests $(ARGS)
+	JAX_PLATFORMS=cpu $(BIN)/python -m pytest -m wall_clock tests $(ARGS)
 
 # brax PPO on MJX with a GPU; on a CPU-only machine PPO on native MuJoCo (same model), recorded through MJX.
 expert: venv

@@ -13,6 +13,9 @@ CACHE = ROOT / ".jax_cache"
 # first compile the others load it from disk.
 jax.config.update("jax_compilation_cache_dir", str(CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+# Test-only jit options: XLA's cheapest CPU optimisation level compiles MJX programs ~30% faster; run speed is
+# irrelevant to the tests that use it.
+FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
 
 
 def cli_env() -> dict:

@@ -19,10 +19,9 @@ import jax.numpy as jnp  # noqa: E402
 from envs import registry  # noqa: E402
 from envs.base import EnvState, StepOut  # noqa: E402
 from envs.brax_envs import BraxEnv, to_html  # noqa: E402
+from conftest import FAST_COMPILE  # noqa: E402
 
 N = 2
-# Test-only: XLA's cheapest CPU optimisation level compiles these MJX programs ~30% faster; speed is irrelevant here.
-FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
 SLOW = pytest.mark.skipif(not os.environ.get("MAIRL_SLOW_TESTS"), reason="slow (set MAIRL_SLOW_TESTS=1)")
 
 

@@ -31,6 +31,7 @@ def _train(tmp_path, name: str) -> dict:
     return json.loads((run_dir / "summary.json").read_text())
 
 
+@pytest.mark.wall_clock  # make test runs it after the parallel part, alone on the machine
 @pytest.mark.parametrize("name", list(CASES))
 def test_learns_pointmass_within_budget(tmp_path, name):
     _, threshold, floor = CASES[name]

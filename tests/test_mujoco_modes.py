@@ -1,6 +1,8 @@
 """Tiny MAIRL on the brax envs in each gradient mode: finite losses and gradients, a checkpoint written.
 
-Demonstrations are random arrays of the env's sizes (this checks the plumbing, not learning).
+Demonstrations are random arrays of the env's sizes (this checks the plumbing, not learning). The model and
+imagined modes run on the native MuJoCo backend, as `--backend auto` does on a CPU (compiling MAIRL's update
+over MJX took ~240 CPU-s a case); the sim mode needs MJX and compiles at XLA's cheapest optimisation level.
 """
 import dataclasses
 
@@ -10,6 +12,7 @@ import pytest
 
 pytest.importorskip("brax")
 
+from conftest import FAST_COMPILE  # noqa: E402
 from envs import registry  # noqa: E402
 from mairl_jax import data  # noqa: E402
 from mairl_jax.checkpoint import CheckpointStore  # noqa: E402
@@ -33,11 +36,12 @@ def test_tiny_mode_runs_finite_and_checkpoints(env_name, gradient, tmp_path):
     cfg = preset_config(env_name, "tiny")
     cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, gradient=gradient, warmup_iters=0,
                                                              horizon=4, truncation=2 if gradient == "sim" else 0))
-    env = registry.make(env_name, differentiable=gradient == "sim")
+    sim = gradient == "sim"
+    env = registry.make(env_name, differentiable=True) if sim else registry.make(env_name, backend="native")
     expert = _fake_expert(env.spec)
     algo = Mairl(cfg, env)
     state = algo.init(jax.random.PRNGKey(0), expert)
-    update = jax.jit(algo.update)
+    update = jax.jit(algo.update, compiler_options=FAST_COMPILE if sim else None)
     for _ in range(2):
         state, m = update(state, expert)
     m = {k: float(v) for k, v in m.items()}
