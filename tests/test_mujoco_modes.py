@@ -5,6 +5,7 @@ imagined modes run on the native MuJoCo backend, as `--backend auto` does on a C
 over MJX took ~240 CPU-s a case); the sim mode needs MJX and compiles at XLA's cheapest optimisation level.
 """
 import dataclasses
+import os
 
 import jax
 import numpy as np
@@ -28,16 +29,21 @@ def _fake_expert(spec, episodes=2, steps=10, seed=0):
     return data.to_transitions(data.from_episodes(spec.name, eps))
 
 
-CASES = [("halfcheetah", "model"), ("ant", "imagined"), ("ant", "sim")]
+SLOW = pytest.mark.skipif(not os.environ.get("MAIRL_SLOW_TESTS"), reason="slow (set MAIRL_SLOW_TESTS=1)")
+# ant-sim compiles MAIRL's update through the MJX step's VJP: ~230 CPU-s even at XLA's cheapest level, so the
+# fast suite runs the sim mode on the pure-JAX pointmass (the same trainer path) and MJX's sim mode only slow.
+CASES = [("halfcheetah", "model"), ("ant", "imagined"), pytest.param("ant", "sim", marks=SLOW), ("pointmass", "sim")]
 
 
-@pytest.mark.parametrize("env_name,gradient", CASES, ids=[f"{e}-{g}" for e, g in CASES])
+@pytest.mark.parametrize("env_name,gradient", CASES, ids=["halfcheetah-model", "ant-imagined", "ant-sim",
+                                                            "pointmass-sim"])
 def test_tiny_mode_runs_finite_and_checkpoints(env_name, gradient, tmp_path):
     cfg = preset_config(env_name, "tiny")
     cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, gradient=gradient, warmup_iters=0,
                                                              horizon=4, truncation=2 if gradient == "sim" else 0))
     sim = gradient == "sim"
     env = registry.make(env_name, differentiable=True) if sim else registry.make(env_name, backend="native")
+    assert env.spec.differentiable or not sim
     expert = _fake_expert(env.spec)
     algo = Mairl(cfg, env)
     state = algo.init(jax.random.PRNGKey(0), expert)
