@@ -44,9 +44,7 @@ class LoadedPolicy:
 
 def from_run(run: SavedRun) -> LoadedPolicy:
     """The LoadedPolicy of an opened run."""
-    spec = run.env.spec
-    return LoadedPolicy(params=run.policy_params, norm=run.norm,
-                        policy=Policy(run.cfg.policy, spec.act_dim, spec.discrete))
+    return LoadedPolicy(params=run.policy_params, norm=run.norm, policy=Policy.for_env(run.cfg.policy, run.env))
 
 
 def load(run_dir) -> LoadedPolicy:

@@ -1,20 +1,19 @@
 """A finished (or interrupted) run directory opened for reuse: its config, env and newest good training state.
 
-Shared by `reward.load` and `actor.load`. The state is restored through the host loop's own `loop.restore`
-(the function training resumes with), into the structure of the algorithm's fresh state; the template is
+Shared by `reward.load` and `actor.load`. The state is restored by the checkpoint store training resumes
+from (newest good step, damaged ones skipped), into the structure of the algorithm's fresh state; the template is
 built abstractly (`jax.eval_shape` of the harness's init), so nothing is simulated or compiled to open a run.
 """
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import io
 import json
 from pathlib import Path
 from typing import Any
 
 import jax
 
+from mairl_jax.checkpoint import CheckpointStore
 from mairl_jax.config import Config, from_dict
 from mairl_jax.inputs import load_expert
 
@@ -29,7 +28,7 @@ class RunDirError(ValueError):
 @dataclasses.dataclass(frozen=True)
 class SavedRun:
     """cfg: the run's Config (config.json); env: its training env; state: the newest good checkpoint's state
-    (TrainState for mairl / mgail, gail.AdvState for gail / airl / gan_gcl, bc.BcState for bc); step: its
+    (TrainState for mairl / mgail, adversarial_ppo.AdvState for gail / airl / gan_gcl, bc.BcState for bc); step: its
     iteration."""
 
     run_dir: Path
@@ -73,8 +72,6 @@ def open_run(run_dir) -> SavedRun:
     Raises RunDirError (a one-line `error:` message) for a missing run dir, config or checkpoint, or an
     algorithm without checkpointed networks.
     """
-    from mairl_jax import loop
-
     run_dir = Path(run_dir)
     cfg = read_config(run_dir)
     if cfg.algo in NO_NETWORKS:
@@ -85,10 +82,12 @@ def open_run(run_dir) -> SavedRun:
         jax.config.update("jax_enable_x64", True)
     env, demos, expert = load_expert(cfg, None)
     template = _template(cfg, env, demos, expert)
-    # loop.restore prints the training loop's "resumed from ..." line, which is wrong for a reader
-    with contextlib.redirect_stdout(io.StringIO()):
-        state, store, restored = loop.restore(run_dir, cfg.train.keep_checkpoints, template)
-    store.close()
-    if not restored:
+    store = CheckpointStore(run_dir / "checkpoints", max_to_keep=cfg.train.keep_checkpoints)
+    try:
+        restored = store.restore_latest(template)
+    finally:
+        store.close()
+    if restored is None:
         raise RunDirError(f"error: {run_dir / 'checkpoints'} holds no checkpoint")
+    state = restored[1]
     return SavedRun(run_dir=run_dir, cfg=cfg, env=env, state=state, step=int(state.iteration))

@@ -60,7 +60,7 @@ class Mairl:
 
     @property
     def policy(self) -> Policy:
-        return Policy(self.cfg.policy, self.env.spec.act_dim, self.env.spec.discrete)
+        return Policy.for_env(self.cfg.policy, self.env)
 
     @property
     def disc(self) -> AirlDiscriminator:
