@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -31,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from experiments.provenance import git_commit
 from experiments.dynamics_metrics import KS, finite_or_none, jacobian_errors, jacobians, k_step_summary, open_loop_errors  # noqa: F401
 from mairl_jax import data, normalizer
 from mairl_jax.config import DynamicsConfig, PolicyConfig
@@ -346,7 +346,7 @@ def _parse(argv):
 
 def main(argv=None) -> int:
     args = _parse(argv)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    commit = git_commit(short=True)
     results = {"command": "python -m experiments.dynamics_study " + " ".join(sys.argv[1:] if argv is None else argv),
                "commit": commit, "device": f"{jax.default_backend()} ({jax.device_count()} device(s))",
                "settings": {k: v for k, v in vars(args).items() if k not in ("out", "figure")}, "ks": list(KS),

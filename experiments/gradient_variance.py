@@ -39,7 +39,8 @@ from typing import Callable
 
 import jax
 import jax.numpy as jnp
-import numpy as np
+
+from experiments.provenance import git_commit
 from jax.flatten_util import ravel_pytree
 
 ESTIMATORS = ("model", "imagined", "sim", "reinforce", "ppo")
@@ -277,13 +278,6 @@ def plot(results: dict, path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def git_commit() -> str:
-    import subprocess
-
-    out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
-    return out.stdout.strip() or "unknown"
-
-
 def main(argv=None) -> None:
     import sys
 
@@ -319,7 +313,7 @@ def main(argv=None) -> None:
     key = args.env if args.entropy_weight is None else f"{args.env}_alpha{args.entropy_weight:g}"
     record[key] = {
         "command": "python -m experiments.gradient_variance " + " ".join(sys.argv[1:] if argv is None else argv),
-        "commit": git_commit(), "run_dir": str(args.run_dir), "run_iteration": run.step,
+        "commit": git_commit(short=True), "run_dir": str(args.run_dir), "run_iteration": run.step,
         "reward_input": run.cfg.reward_input, "entropy_weight": algo.cfg.train.entropy_weight, "envs": args.envs,
         "ref_envs": args.ref_envs,
         "reference": args.reference, "seed": args.seed, "wall_s": round(time.time() - t0, 1), "results": results}

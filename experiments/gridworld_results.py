@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from experiments.provenance import git_commit
+
 ROOT = Path(__file__).resolve().parent.parent
 MAPS = ROOT / "experiments" / "maps"
 METRICS = ("normalized_return", "normalized_return_mean_action", "return_mean", "expert_return", "random_return",
@@ -54,7 +56,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--runs-root", default="runs/gridworld_results")
     args = ap.parse_args()
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout.strip()
+    commit = git_commit(short=True)
     device = f"CPU ({platform.processor() or platform.machine()}, {__import__('os').cpu_count()} cores)"
     root = Path(args.runs_root)
     groups = [("s", [], "default-s"), ("s,a", [], "default-sa"), ("s", ["--reward-map", str(second_map())], "ring-s")]

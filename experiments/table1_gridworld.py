@@ -1,6 +1,6 @@
 """Table 1 (GridWorld): every method over several seeds, through the CLI.
 
-    python -m experiments.table1_gridworld [--seeds 5] [--quick] [--only airl,gail] [--runs-dir runs/table1]
+    python -m experiments.table1_gridworld [--seeds 5] [--jobs 1] [--quick] [--only airl,gail] [--runs-dir runs/table1]
 
 Each (method, seed) is one `python -m mairl_jax.cli --env gridworld --algo A --reward-input R --seed S
 --run-dir DIR --force-new` process (`--quick` adds `--preset tiny`); its summary.json is read back. Writes
@@ -13,14 +13,16 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shlex
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
+
+from experiments.provenance import device, git_commit
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "docs" / "results"
@@ -43,21 +45,6 @@ def command(algo: str, reward_input: str, seed, run_dir, quick: bool) -> list[st
     cmd = [sys.executable, "-m", "mairl_jax.cli", "--env", "gridworld", "--algo", algo, "--reward-input",
            reward_input, "--seed", str(seed), "--run-dir", str(run_dir), "--force-new"]
     return cmd + (["--preset", "tiny"] if quick else [])
-
-
-def git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True,
-                              check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
-def device() -> str:
-    import jax
-
-    d = jax.devices()[0]
-    return f"{d.platform}: {d.device_kind} ({platform.processor() or platform.machine()}, {os.cpu_count()} cores)"
 
 
 def aggregate(algo: str, reward_input: str, summaries: list[dict], seeds: list[int], cmd_template: str) -> dict:
@@ -113,11 +100,27 @@ def learning_curves(methods, seeds, runs_dir: Path, path: Path) -> Path:
     return Path(seed_band(curves, xs, path, ylabel="normalized return (x: fraction of training)"))
 
 
+def run_point(algo: str, reward_input: str, seed: int, runs_dir: Path, quick: bool, env: dict) -> dict:
+    """Train one (method, seed) through the CLI; its summary.json. Exits on a failed run."""
+    run_dir = runs_dir / f"{algo}-{reward_input.replace(',', '')}-s{seed}"
+    cmd = command(algo, reward_input, seed, run_dir, quick)
+    t0 = time.time()
+    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
+    if proc.returncode != 0:
+        print(proc.stdout[-2000:], proc.stderr[-2000:], file=sys.stderr)
+        raise SystemExit(f"failed ({proc.returncode}): {shlex.join(cmd)}")
+    summary = json.loads((run_dir / "summary.json").read_text())
+    print(f"{label(algo, reward_input)} seed {seed}: normalized_return={summary['normalized_return']:.3f} "
+          f"pearson={summary.get('reward_pearson', 'n/a')} ({time.time() - t0:.0f} s)", flush=True)
+    return summary
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 per method")
     p.add_argument("--quick", action="store_true", help="smoke run: --preset tiny")
     p.add_argument("--only", default="", help="comma-separated algos (default: all)")
+    p.add_argument("--jobs", type=int, default=1, help="CLI processes at once (each uses about one core)")
     p.add_argument("--runs-dir", default=str(ROOT / "runs" / "table1"))
     p.add_argument("--out", default=str(RESULTS / "table1.json"))
     p.add_argument("--plot-only", action="store_true", help="only redraw the learning-curve figure from --runs-dir")
@@ -130,24 +133,15 @@ def main(argv=None) -> int:
     if args.plot_only:
         print(learning_curves(methods, seeds, Path(args.runs_dir), curves_png))
         return 0
+    points = [(algo, ri, seed) for algo, ri in methods for seed in seeds]
+    with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:  # threads only wait on CLI processes
+        summaries = dict(zip(points, pool.map(lambda pt: run_point(*pt, Path(args.runs_dir), args.quick, env),
+                                              points)))
     records = []
     for algo, ri in methods:
-        summaries = []
-        for seed in seeds:
-            run_dir = Path(args.runs_dir) / f"{algo}-{ri.replace(',', '')}-s{seed}"
-            cmd = command(algo, ri, seed, run_dir, args.quick)
-            t0 = time.time()
-            proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
-            if proc.returncode != 0:
-                print(proc.stdout[-2000:], proc.stderr[-2000:], file=sys.stderr)
-                raise SystemExit(f"failed ({proc.returncode}): {shlex.join(cmd)}")
-            summary = json.loads((run_dir / "summary.json").read_text())
-            summaries.append(summary)
-            print(f"{label(algo, ri)} seed {seed}: normalized_return={summary['normalized_return']:.3f} "
-                  f"pearson={summary.get('reward_pearson', 'n/a')} ({time.time() - t0:.0f} s)", flush=True)
         template_dir = Path(args.runs_dir) / f"{algo}-{ri.replace(',', '')}-s{{seed}}"
         template = shlex.join(["python", *command(algo, ri, "{seed}", template_dir, args.quick)[1:]])
-        records.append(aggregate(algo, ri, summaries, seeds, template))
+        records.append(aggregate(algo, ri, [summaries[(algo, ri, s)] for s in seeds], seeds, template))
     meta = {"env": "gridworld", "seeds": seeds, "quick": args.quick, "commit": git_commit(), "device": device()}
     for r in records:
         r.update(commit=meta["commit"], device=meta["device"])

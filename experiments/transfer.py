@@ -36,6 +36,7 @@ import numpy as np
 from envs import gridworld as gw
 from mairl_jax import evaluate, reward
 from mairl_jax.config import Config, preset_config
+from experiments.provenance import git_commit
 
 SOURCES = {"mairl_s": ("mairl", "s"), "airl_s": ("airl", "s"), "airl_sa": ("airl", "s,a"), "gail": ("gail", "s,a")}
 LEARNERS = ("ppo", "pathwise")
@@ -190,13 +191,6 @@ def aggregate(rows: dict, learners) -> dict:
     return out
 
 
-def git_commit() -> str:
-    import subprocess
-
-    out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
-    return out.stdout.strip() or "unknown"
-
-
 def merge(paths, out: Path) -> dict:
     """One record from transfer JSONs of the same setting run as separate processes (e.g. one per source)."""
     records = [json.loads(Path(p).read_text()) for p in paths]
@@ -256,7 +250,7 @@ def main(argv=None) -> dict:
     def write() -> dict:
         done = sorted({k for runs in rows.values() for row in runs.values() for k in row if k in LEARNERS})
         record = {"command": "python -m experiments.transfer " + " ".join(sys.argv[1:] if argv is None else argv),
-                  "commit": git_commit(), "env": "gridworld", "blocked": args.blocked, "preset": args.preset,
+                  "commit": git_commit(short=True), "env": "gridworld", "blocked": args.blocked, "preset": args.preset,
                   "references": refs, "source_expert_normalized": (refs["source_expert"] - refs["random"]) /
                   (refs["expert"] - refs["random"]), "expert_greedy_normalized": (refs["expert_greedy"] -
                   refs["random"]) / (refs["expert"] - refs["random"]),
