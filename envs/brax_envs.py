@@ -65,6 +65,11 @@ from envs.registry import register
 SUPPORTED = ("halfcheetah", "ant", "hopper", "walker2d", "humanoid", "humanoidstandup", "reacher",
              "inverted_pendulum", "inverted_double_pendulum", "pusher")
 BACKENDS = ("mjx", "generalized", "positional", "spring")
+# ((body name, mass factor), ...): the changed-dynamics option of both backends (scale_masses).
+MassScale = tuple[tuple[str, float], ...]
+# Changed-dynamics variants (reward transfer, experiments/transfer_continuous.py): registered name -> (brax env,
+# mass_scale). halfcheetah_heavy: the torso twice as heavy (6.25 -> 12.5 kg; total 14 -> 20.25 kg).
+VARIANTS = {"halfcheetah_heavy": ("halfcheetah", (("torso", 2.0),))}
 # What the registered factories take: BACKENDS (BraxEnv) plus 'native' (envs.native_mujoco.NativeEnv: the same
 # brax env on MuJoCo's C engine through jax.pure_callback; no gradients).
 FACTORY_BACKENDS = BACKENDS + ("native",)
@@ -80,11 +85,13 @@ class BraxEnv:
         episode_length: int = 1000,
         differentiable: bool = False,
         reset_mode: str = "auto",
+        mass_scale: MassScale = (),
         **env_kwargs: Any,
     ):
         """name: brax env name; backend: mjx | generalized | positional | spring; episode_length: time limit
         (a truncation); differentiable: make step reverse-mode differentiable (mjx: solver iterations = 1);
-        reset_mode: 'auto' (cheap for mjx, full otherwise) | 'cheap' (mjx only) | 'full'; env_kwargs: passed to
+        reset_mode: 'auto' (cheap for mjx, full otherwise) | 'cheap' (mjx only) | 'full'; mass_scale: ((body,
+        factor), ...) changed dynamics (scale_masses; mjx and generalized only); env_kwargs: passed to
         brax.envs.get_environment (e.g. reset_noise_scale, ctrl_cost_weight)."""
         from brax import envs as brax_envs
 
@@ -102,6 +109,10 @@ class BraxEnv:
             raise ValueError(f"reset_mode 'cheap' needs backend 'mjx', got backend '{backend}'")
 
         env = brax_envs.get_environment(name, backend=backend, **env_kwargs)
+        if mass_scale:
+            if backend not in ("mjx", "generalized"):  # spring / positional rebuild their System by hand
+                raise ValueError(f"mass_scale needs backend 'mjx', 'generalized' or 'native', got '{backend}'")
+            env.sys = scale_masses(env.sys, mass_scale)
         if differentiable and backend == "mjx":
             env.sys = env.sys.tree_replace({"opt.iterations": 1})
         self._env = env
@@ -181,6 +192,30 @@ class BraxEnv:
             trunc=trunc,
         )
         return new_state, out
+
+
+def scale_masses(sys, mass_scale: MassScale):
+    """The brax System `sys` with each named body's mass AND inertia multiplied by its factor (a denser link of
+    the same shape), rebuilt from the changed MjModel so that every derived constant agrees.
+
+    The MjModel copy gets mj_setConst (subtree masses, inverse weights, ...), then brax.io.mjcf.load_model builds
+    the System from it; the solver options (`opt`, which brax envs change with tree_replace on the System only)
+    are carried over. System.mj_model is the changed model, so the native backend (envs.native_mujoco.native_model
+    copies it) steps the same changed physics as MJX."""
+    import mujoco
+    from brax.io import mjcf
+
+    m = copy.copy(sys.mj_model)  # MjModel's copy is deep
+    for body, factor in mass_scale:
+        i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, body)
+        if i < 0:
+            raise ValueError(f"mass_scale: no body '{body}' in the model")
+        if not factor > 0:
+            raise ValueError(f"mass_scale: factor of '{body}' must be > 0, got {factor}")
+        m.body_mass[i] *= factor
+        m.body_inertia[i] *= factor
+    mujoco.mj_setConst(m, mujoco.MjData(m))
+    return mjcf.load_model(m).replace(opt=sys.opt)
 
 
 def _canonical(bstate):
@@ -277,6 +312,8 @@ def make(name: str, backend: str = "mjx", **kw):
 
 for _name in SUPPORTED:
     register(_name, lambda _name=_name, **kw: make(_name, **kw))
+for _name, (_base, _scale) in VARIANTS.items():
+    register(_name, lambda _base=_base, _scale=_scale, **kw: make(_base, mass_scale=_scale, **kw))
 
 
 # --------------------------------------------------------------------------------------------------

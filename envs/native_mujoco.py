@@ -60,13 +60,19 @@ _OPT_FIELDS = ("timestep", "solver", "iterations", "ls_iterations", "disableflag
                "cone", "jacobian", "tolerance", "ls_tolerance", "impratio")
 
 
-def brax_env(name: str, **env_kwargs):
-    """The raw brax env (mjx backend: its System carries the MjModel and the solver options)."""
+def brax_env(name: str, mass_scale=(), **env_kwargs):
+    """The raw brax env (mjx backend: its System carries the MjModel and the solver options); mass_scale: ((body,
+    factor), ...), envs.brax_envs.scale_masses (the native engine then steps the changed System.mj_model)."""
     from brax import envs as brax_envs
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return brax_envs.get_environment(name, backend="mjx", **env_kwargs)
+        env = brax_envs.get_environment(name, backend="mjx", **env_kwargs)
+    if mass_scale:
+        from envs.brax_envs import scale_masses
+
+        env.sys = scale_masses(env.sys, mass_scale)
+    return env
 
 
 def native_model(env):

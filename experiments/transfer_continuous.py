@@ -1,0 +1,344 @@
+"""Reward transfer on continuous control (issue 14 item 3, the continuous part): learn a state-only reward on
+HalfCheetah, freeze it, train a fresh PPO policy on CHANGED dynamics (`halfcheetah_heavy`: the torso twice as
+heavy), score it by the TRUE reward of the changed env.
+
+    python -m experiments.transfer_continuous --sources mairl_s=RUN_DIR airl_s airl_sa=RUN_DIR gail=RUN_DIR
+    python -m experiments.transfer_continuous --sources airl_s --resume     # add / redo one source in --out
+    python -m experiments.transfer_continuous --references-only             # the true-reward PPO reference(s)
+
+Sources: NAME (trained here on the source env into --root/source-NAME-s{seed}, the cpu preset with a
+--source-minutes budget, unless that run dir already has a summary) or NAME=RUN_DIR (an existing run). NAME is
+mairl_s (MAIRL(s)), airl_s (`--algo airl --reward-input s`), airl_sa (AIRL(s,a)) or gail (GAIL: no reward to
+transfer; its discriminator's generator reward stands in).
+
+Learner (the same for every reward): the project's PPO (baselines/ppo.py) with AIRL's continuous generator settings
+(dispatch.config_for('airl', env, 'cpu'): 16 envs x 50 steps per iteration, 4 epochs x 4 minibatches, lr 1e-3,
+gamma 0.99) on r(s, a, s') - alpha log pi, r the frozen `mairl_jax.reward.load` reward (g of the moving-average
+D; GAIL: D's reward), alpha the source run's entropy weight; the policy starts at the expert's action marginal
+(the shipped demos' normaliser, identical for every learner), --ppo-iterations iterations each.
+References on the changed env: PPO with the same settings and budget on the TRUE reward (one per --ref-alphas;
+the best mean-action return is the normaliser's 1: an honest upper bound of what this learner reaches), random
+actions, and what not re-training gives: each source's own policy and --expert-clone (a BC clone of the shipped
+expert, whose parameters were not shipped) run unchanged on the changed env.
+Score: true return of the mean-action and the stochastic policy over --eval-episodes episodes; normalized =
+(R - R_random) / (R_ref - R_random), R_ref the best true-reward PPO reference's mean-action return;
+`normalized_vs_shipped` uses the shipped expert's return on the ORIGINAL dynamics instead.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mairl_jax import evaluate, reward
+from mairl_jax.config import Config
+from experiments.provenance import device, git_commit
+
+SOURCES = {"mairl_s": ("mairl", "s"), "airl_s": ("airl", "s"), "airl_sa": ("airl", "s,a"), "gail": ("gail", "s,a")}
+LABELS = {"mairl_s": "MAIRL(s)", "airl_s": "AIRL(s)", "airl_sa": "AIRL(s,a)", "gail": "GAIL (its D)"}
+CHUNK = 20  # PPO iterations per jitted chunk (one learning-curve point each)
+
+
+# --- sources ----------------------------------------------------------------------------------------------------
+def parse_source(spec: str) -> tuple[str, str | None]:
+    """'NAME' or 'NAME=RUN_DIR' -> (name, run_dir or None)."""
+    name, _, run_dir = spec.partition("=")
+    if name not in SOURCES:
+        raise SystemExit(f"error: unknown source '{name}'; choose from {', '.join(SOURCES)}")
+    return name, run_dir or None
+
+
+def source_config(name: str, env: str, preset: str, seed: int, run_dir: str, minutes: float,
+                  iterations: int) -> Config:
+    """The Config of a source trained here: the project's preset of that algorithm, a wall-clock budget."""
+    from mairl_jax.baselines import dispatch
+
+    algo, reward_input = SOURCES[name]
+    cfg = dispatch.config_for(algo, env, preset, reward_input=reward_input, seed=seed, run_dir=run_dir)
+    return dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, max_minutes=minutes, iterations=iterations))
+
+
+def ensure_source(name: str, run_dir: str | None, args, seed: int) -> str:
+    """The source's run dir; trains it (runner / dispatch) unless it has a summary.json or was given."""
+    if run_dir is not None:
+        return run_dir
+    run_dir = str(Path(args.root) / f"source-{name}-s{seed}")
+    if not (Path(run_dir) / "summary.json").exists():
+        from mairl_jax import runner
+        from mairl_jax.baselines import dispatch
+
+        cfg = source_config(name, args.source_env, args.preset, seed, run_dir, args.source_minutes,
+                            args.source_iterations)
+        runner.run(cfg) if cfg.algo == "mairl" else dispatch.runner_for(cfg.algo)(cfg)
+    return run_dir
+
+
+def source_summary(run_dir: str) -> dict:
+    """What the source reached on its own env (its summary.json; {} for a run stopped without one)."""
+    p = Path(run_dir) / "summary.json"
+    s = json.loads(p.read_text()) if p.exists() else {}
+    keys = ("algo", "reward_input", "iterations", "env_steps", "wall_s", "normalized_return",
+            "normalized_return_mean_action", "return_mean", "return_mean_action")
+    return {k: s[k] for k in keys if k in s}
+
+
+# --- the learner ----------------------------------------------------------------------------------------------
+def learner_config(env_name: str, preset: str, seed: int) -> Config:
+    """The learner's settings: AIRL's PPO generator of the preset (the same for every reward and the reference)."""
+    from mairl_jax.baselines import dispatch
+
+    return dispatch.config_for("airl", env_name, preset, reward_input="s", seed=seed)
+
+
+def expert_norm(env_name: str, preset: str, env):
+    """The normaliser of the shipped demonstrations of env_name (what every source run fitted too); env: any env
+    with env_name's spec (the changed env: the same shapes)."""
+    from mairl_jax import data, normalizer
+    from mairl_jax.config import preset_config
+    from mairl_jax.inputs import expert_demos
+
+    expert = data.to_transitions(expert_demos(preset_config(env_name, preset), env))
+    return normalizer.fit(expert.obs, expert.act, expert.next_obs, enabled=True)
+
+
+def make_ppo(cfg: Config, env):
+    from mairl_jax.baselines.adversarial_ppo import PPO_SETTINGS
+    from mairl_jax.baselines.ppo import Ppo, ppo_config
+    from mairl_jax.policy import Policy
+
+    policy = Policy.for_env(cfg.policy, env)
+    return Ppo(ppo_config(cfg, **PPO_SETTINGS.get(("airl", "continuous"), {})), policy, env)
+
+
+def reward_of(r: reward.LearnedReward | None, alpha: float):
+    """rollout [T, N] -> PPO reward [T, N]: r(s, a, s', term) - alpha log pi, or the TRUE reward when r is None."""
+    def fn(rollout):
+        base = rollout.reward if r is None else r(rollout.obs, rollout.act, rollout.next_obs, rollout.term)
+        return base - alpha * rollout.logp
+    return fn
+
+
+def make_chunk(ppo, reward_fn, iters: int):
+    """jit(scan) of `iters` PPO iterations on reward_fn: state -> (state, per-iteration mean TRUE reward [iters])."""
+    def one(state, _):
+        state, rollout = ppo.collect(state)
+        state, _ = ppo.update(state, rollout, reward_fn(rollout))
+        return state, jnp.mean(rollout.reward)
+    return jax.jit(lambda s: jax.lax.scan(one, s, None, length=iters))
+
+
+def train_ppo(ppo, reward_fn, norm, iterations: int, seed: int, max_minutes: float):
+    """(PpoState, curve): PPO for `iterations` (CHUNK-rounded) or until max_minutes; curve rows per chunk:
+    iteration, env_steps, true_return_est (mean per-step true reward x 1000: the learning curve, not a score)."""
+    state = jax.jit(ppo.init)(jax.random.PRNGKey(seed), norm)
+    chunk = make_chunk(ppo, reward_fn, CHUNK)
+    t0, curve = time.time(), []
+    for _ in range(max(1, iterations // CHUNK)):
+        state, true_r = chunk(state)
+        curve.append({"iteration": int(state.iteration), "env_steps": int(state.env_steps),
+                      "true_return_est": round(float(jnp.mean(true_r)) * 1000, 1),
+                      "wall_s": round(time.time() - t0, 1)})
+        if time.time() - t0 > 60 * max_minutes:
+            break
+    return state, curve
+
+
+# --- scoring ----------------------------------------------------------------------------------------------------
+def policy_scores(env, policy, params, norm, key, episodes: int) -> dict:
+    """{return_mean_action, return_stochastic} of a policy network on env (evaluate's cached programs: every
+    learner and source of one policy architecture shares them)."""
+    return {f"return_{tag}": float(jnp.mean(evaluate.policy_returns(env, policy, params, norm, key, episodes, det)))
+            for tag, det in (("mean_action", True), ("stochastic", False))}
+
+
+def loaded_policy_scores(env, run_dir: str, key, episodes: int) -> dict:
+    """A saved run's policy (mairl_jax.actor) run unchanged on env: what not re-training gives."""
+    from mairl_jax import actor
+
+    pi = actor.load(run_dir)
+    return policy_scores(env, pi.policy, pi.params, pi.norm, key, episodes)
+
+
+def normalize(row: dict, refs: dict) -> dict:
+    """row with normalized_* (vs the best true-reward reference) and normalized_vs_shipped_* added."""
+    lo, hi, shipped = refs["random"], refs["reference_best"], refs["shipped_expert_original_env"]
+    out = dict(row)
+    for tag in ("mean_action", "stochastic"):
+        if f"return_{tag}" in row:
+            out[f"normalized_{tag}"] = (row[f"return_{tag}"] - lo) / (hi - lo)
+            out[f"normalized_vs_shipped_{tag}"] = (row[f"return_{tag}"] - lo) / (shipped - lo)
+    return out
+
+
+def run_reference(args, env, norm, alpha: float, key) -> dict:
+    """PPO with the learners' settings and budget on the TRUE reward of the changed env (entropy weight alpha)."""
+    t0 = time.time()
+    ppo = make_ppo(learner_config(args.source_env, args.preset, args.seed), env)
+    state, curve = train_ppo(ppo, reward_of(None, alpha), norm, args.ppo_iterations, args.seed, args.ppo_minutes)
+    scores = policy_scores(env, ppo.policy, state.policy_params, state.norm, key, args.eval_episodes)
+    return {**scores, "alpha": alpha, "iterations": int(state.iteration), "env_steps": int(state.env_steps),
+            "wall_s": round(time.time() - t0, 1), "curve": curve}
+
+
+def run_transfer(name: str, run_dir: str, args, env, norm, key) -> dict:
+    """One source: its frozen reward trains a fresh PPO policy on env; scores by the true reward."""
+    from mairl_jax.saved_run import open_run
+
+    t0 = time.time()
+    run = open_run(run_dir)
+    r = reward.from_run(run)
+    alpha = run.cfg.train.entropy_weight
+    ppo = make_ppo(learner_config(args.source_env, args.preset, args.seed), env)
+    state, curve = train_ppo(ppo, reward_of(r, alpha), norm, args.ppo_iterations, args.seed, args.ppo_minutes)
+    scores = policy_scores(env, ppo.policy, state.policy_params, state.norm, key, args.eval_episodes)
+    return {"source_dir": run_dir, "source": source_summary(run_dir), "reward_state_only": r.state_only,
+            "alpha": alpha, "no_retraining": loaded_policy_scores(env, run_dir, key, args.eval_episodes),
+            "ppo": {**scores, "iterations": int(state.iteration), "env_steps": int(state.env_steps),
+                    "wall_s": round(time.time() - t0, 1), "curve": curve}}
+
+
+# --- the record -------------------------------------------------------------------------------------------------
+def shipped_expert(env_name: str) -> dict:
+    """The shipped expert's and random returns on the ORIGINAL env (experiments/experts/<env>_meta.json)."""
+    from mairl_jax.inputs import EXPERTS_DIR
+
+    m = json.loads((EXPERTS_DIR / f"{env_name}_meta.json").read_text())
+    return {"expert": m["expert_return"]["mean"], "random": m["random_return"]["mean"]}
+
+
+def references(args, env, norm, key, old: dict) -> dict:
+    """Reference returns on the changed env (old: a previous record's references, reused with --resume)."""
+    refs = dict(old)
+    refs["shipped_expert_original_env"] = shipped_expert(args.source_env)["expert"]
+    if "random" not in refs:
+        refs["random"] = float(jnp.mean(evaluate.random_returns(env, key, args.eval_episodes)))
+    if args.expert_clone and "expert_clone" not in refs:
+        refs["expert_clone"] = {"run_dir": args.expert_clone,
+                                **loaded_policy_scores(env, args.expert_clone, key, args.eval_episodes)}
+    ppo_refs = refs.setdefault("ppo_true_reward", {})
+    for alpha in args.ref_alphas:
+        if str(alpha) not in ppo_refs:
+            ppo_refs[str(alpha)] = run_reference(args, env, norm, alpha, key)
+            print(f"reference PPO on the true reward (alpha {alpha}): mean action "
+                  f"{ppo_refs[str(alpha)]['return_mean_action']:.1f}", flush=True)
+    if not ppo_refs:
+        raise SystemExit("error: no true-reward reference: pass --ref-alphas")
+    refs["reference_best"] = max(v["return_mean_action"] for v in ppo_refs.values())
+    return refs
+
+
+def summary(refs: dict, rows: dict) -> dict:
+    """{source: normalized mean-action / stochastic returns, re-trained and not}."""
+    out = {}
+    for name, row in rows.items():
+        ppo, stay = normalize(row["ppo"], refs), normalize(row["no_retraining"], refs)
+        out[name] = {"label": LABELS[name], **{k: ppo[k] for k in ppo if k.startswith("normalized")},
+                     "no_retraining_normalized_mean_action": stay["normalized_mean_action"]}
+    return out
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--sources", nargs="*", default=list(SOURCES), help="NAME or NAME=RUN_DIR")
+    ap.add_argument("--source-env", default="halfcheetah")
+    ap.add_argument("--target-env", default="halfcheetah_heavy", help="registered changed-dynamics env")
+    ap.add_argument("--preset", default="cpu", choices=("cpu", "tiny", "paper"))
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--source-minutes", type=float, default=8.0, help="budget of a source trained here")
+    ap.add_argument("--source-iterations", type=int, default=100_000, help="(the budget stops it first)")
+    ap.add_argument("--ppo-iterations", type=int, default=2000)
+    ap.add_argument("--ppo-minutes", type=float, default=10.0, help="wall-clock cap of each PPO learner")
+    ap.add_argument("--ref-alphas", type=float, nargs="*", default=[1.0], help="true-reward PPO references")
+    ap.add_argument("--expert-clone", default=None, help="run dir of a clone of the shipped expert (e.g. BC)")
+    ap.add_argument("--eval-episodes", type=int, default=10)
+    ap.add_argument("--backend", default="native", help="physics of the changed env (native | mjx)")
+    ap.add_argument("--root", default="runs/transfer_continuous", help="source run dirs trained here")
+    ap.add_argument("--out", default="docs/results/transfer_continuous.json")
+    ap.add_argument("--figure", default=None, help="PNG (default: --out with .png)")
+    ap.add_argument("--resume", action="store_true", help="keep the references and other sources of --out")
+    ap.add_argument("--references-only", action="store_true")
+    args = ap.parse_args(argv)
+    from envs import registry
+
+    t0 = time.time()
+    out = Path(args.out)
+    old = json.loads(out.read_text()) if args.resume and out.exists() else {}
+    env = registry.make(args.target_env, backend=args.backend)
+    norm = expert_norm(args.source_env, args.preset, env)
+    key = jax.random.PRNGKey(10_000 + args.seed)
+    refs = references(args, env, norm, key, old.get("references", {}))
+    rows = dict(old.get("runs", {}))
+    out.parent.mkdir(parents=True, exist_ok=True)
+
+    def write() -> dict:
+        cmd = "python -m experiments.transfer_continuous " + " ".join(sys.argv[1:] if argv is None else argv)
+        record = {"command": old.get("command", []) + [cmd], "commit": old.get("commit", []) + [git_commit(True)],
+                  "device": device(), "source_env": args.source_env, "target_env": args.target_env,
+                  "mass_scale": _mass_scale(args.target_env), "backend": args.backend, "preset": args.preset,
+                  "seed": args.seed, "references": refs, "summary": summary(refs, rows), "runs": rows,
+                  "wall_s": old.get("wall_s", []) + [round(time.time() - t0, 1)]}
+        out.write_text(json.dumps(record, indent=1) + "\n")
+        return record
+
+    record = write()
+    for spec in ([] if args.references_only else args.sources):
+        name, run_dir = parse_source(spec)
+        run_dir = ensure_source(name, run_dir, args, args.seed)
+        rows[name] = run_transfer(name, run_dir, args, env, norm, key)
+        s = summary(refs, {name: rows[name]})[name]
+        print(f"{LABELS[name]}: normalized {s['normalized_mean_action']:.3f} (mean action) "
+              f"{s['normalized_stochastic']:.3f} (stochastic); not re-trained "
+              f"{s['no_retraining_normalized_mean_action']:.3f}", flush=True)
+        record = write()
+    plot(record, Path(args.figure) if args.figure else out.with_suffix(".png"))
+    print(f"wrote {out}", flush=True)
+    return record
+
+
+def _mass_scale(target: str):
+    from envs.brax_envs import VARIANTS
+
+    return VARIANTS.get(target, (None, None))[1]
+
+
+def plot(record: dict, path: Path) -> None:
+    """Left: true-return learning curves of every learner on the changed env; right: normalized final returns."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    for alpha, ref in record["references"]["ppo_true_reward"].items():
+        c = ref["curve"]
+        a.plot([p["env_steps"] for p in c], [p["true_return_est"] for p in c], "k--", label=f"true reward, alpha {alpha}")
+    for name, row in record["runs"].items():
+        c = row["ppo"]["curve"]
+        a.plot([p["env_steps"] for p in c], [p["true_return_est"] for p in c], label=LABELS[name])
+    a.set(xlabel="env steps on the changed env", ylabel="true return (per-step mean x 1000)",
+          title=f"PPO on frozen rewards: {record['target_env']}")
+    a.legend(fontsize=8)
+    names = list(record["summary"])
+    x = np.arange(len(names))
+    for i, (tag, lab) in enumerate((("normalized_mean_action", "re-trained, mean action"),
+                                    ("normalized_stochastic", "re-trained, stochastic"),
+                                    ("no_retraining_normalized_mean_action", "source policy, not re-trained"))):
+        b.bar(x + (i - 1) * 0.27, [record["summary"][n][tag] for n in names], 0.27, label=lab)
+    b.axhline(0.8, color="gray", ls=":", lw=1)
+    b.set_xticks(x, [LABELS[n] for n in names])
+    b.set(ylabel="normalized (1 = true-reward PPO reference)", title="score on the changed dynamics")
+    b.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()
