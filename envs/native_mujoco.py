@@ -418,10 +418,14 @@ _ENV_CACHE: dict = {}
 
 
 def cached_env(name: str, episode_length: int = 1000) -> NativeEnv:
-    """One NativeEnv per (name, episode_length) per process, so that its jitted functions are compiled once."""
+    """One NativeEnv per (name, episode_length) per process, so that its jitted functions are compiled once; name:
+    a brax env or a variant of envs.brax_envs.VARIANTS (so experiments/train_expert_cpu.py trains on it too)."""
+    from envs.brax_envs import VARIANTS
+
     k = (name, int(episode_length))
-    if k not in _ENV_CACHE:
-        _ENV_CACHE[k] = NativeEnv(name, episode_length=episode_length)
+    if k not in _ENV_CACHE:  # a registered changed-dynamics variant is its base env with its mass_scale
+        base, scale = VARIANTS.get(name, (name, ()))
+        _ENV_CACHE[k] = NativeEnv(base, episode_length=episode_length, mass_scale=scale)
     return _ENV_CACHE[k]
 
 

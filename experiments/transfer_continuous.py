@@ -16,13 +16,15 @@ Learner (the same for every reward): the project's PPO (baselines/ppo.py) with A
 gamma 0.99) on r(s, a, s') - alpha log pi, r the frozen `mairl_jax.reward.load` reward (g of the moving-average
 D; GAIL: D's reward), alpha the source run's entropy weight; the policy starts at the expert's action marginal
 (the shipped demos' normaliser, identical for every learner), --ppo-iterations iterations each.
-References on the changed env: PPO with the same settings and budget on the TRUE reward (one per --ref-alphas;
-the best mean-action return is the normaliser's 1: an honest upper bound of what this learner reaches), random
-actions, and what not re-training gives: each source's own policy and --expert-clone (a BC clone of the shipped
-expert, whose parameters were not shipped) run unchanged on the changed env.
+References on the changed env: an EXPERT of the changed env trained by the shipped expert's own recipe
+(experiments/train_expert_cpu.py's PPO with the settings of experiments/experts/<env>_meta.json, --expert-minutes
+budget), PPO with the learners' settings and budget on the TRUE reward (one per --ref-alphas: what this learner
+reaches with the true reward), random actions, and what not re-training gives: each source's own policy and
+--expert-clone (a BC clone of the shipped expert, whose parameters were not shipped) run unchanged on the changed env.
 Score: true return of the mean-action and the stochastic policy over --eval-episodes episodes; normalized =
-(R - R_random) / (R_ref - R_random), R_ref the best true-reward PPO reference's mean-action return;
-`normalized_vs_shipped` uses the shipped expert's return on the ORIGINAL dynamics instead.
+(R - R_random) / (R_expert - R_random), R_expert the changed env's expert's mean-action return;
+`normalized_vs_ppo_true` uses the best true-reward PPO reference's mean-action return instead, and
+`normalized_vs_shipped` the shipped expert's return on the ORIGINAL dynamics.
 """
 from __future__ import annotations
 
@@ -167,13 +169,18 @@ def loaded_policy_scores(env, run_dir: str, key, episodes: int) -> dict:
 
 
 def normalize(row: dict, refs: dict) -> dict:
-    """row with normalized_* (vs the best true-reward reference) and normalized_vs_shipped_* added."""
-    lo, hi, shipped = refs["random"], refs["reference_best"], refs["shipped_expert_original_env"]
+    """row with, for each of its return_{mean_action, stochastic}: normalized_* (1 = the changed env's expert,
+    train_changed_expert's mean-action return; the true-reward PPO reference where there is none),
+    normalized_vs_ppo_true_* (1 = the best same-learner true-reward PPO reference) and normalized_vs_shipped_*
+    (1 = the shipped expert's return on the ORIGINAL dynamics); 0 = random actions on the changed env."""
+    lo = refs["random"]
+    tops = {"normalized": refs.get("expert", refs["reference_best"]), "normalized_vs_ppo_true": refs["reference_best"],
+            "normalized_vs_shipped": refs["shipped_expert_original_env"]}
     out = dict(row)
     for tag in ("mean_action", "stochastic"):
         if f"return_{tag}" in row:
-            out[f"normalized_{tag}"] = (row[f"return_{tag}"] - lo) / (hi - lo)
-            out[f"normalized_vs_shipped_{tag}"] = (row[f"return_{tag}"] - lo) / (shipped - lo)
+            for name, hi in tops.items():
+                out[f"{name}_{tag}"] = (row[f"return_{tag}"] - lo) / (hi - lo)
     return out
 
 
@@ -204,6 +211,26 @@ def run_transfer(name: str, run_dir: str, args, env, norm, key) -> dict:
                     "wall_s": round(time.time() - t0, 1), "curve": curve}}
 
 
+def train_changed_expert(source_env: str, target_env: str, minutes: float, episodes: int, seed: int) -> dict:
+    """An expert of the CHANGED env made by the shipped expert's own recipe: experiments/train_expert_cpu.py's PPO
+    with the PPO settings recorded in the shipped <source_env>_meta.json (1.2M env steps for halfcheetah), on the
+    target env's native engine; its deterministic and stochastic returns over `episodes` native episodes."""
+    from experiments import train_expert_cpu as tec
+    from mairl_jax.inputs import EXPERTS_DIR
+
+    rec = json.loads((EXPERTS_DIR / f"{source_env}_meta.json").read_text())["ppo"]
+    fields = {f.name for f in dataclasses.fields(tec.PPOConfig)}
+    cfg = tec.PPOConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in rec.items() if k in fields})
+    t0 = time.time()
+    params, obs_rms, info = tec.train_ppo(target_env, cfg, minutes, log=lambda *a: None)
+    pp = tec.policy_params(params, obs_rms)
+    rets = {det: tec.evaluate_native(target_env, pp, episodes, cfg.episode_length, seed, det) for det in (True, False)}
+    return {"return_mean_action": float(np.mean(rets[True])), "return_stochastic": float(np.mean(rets[False])),
+            "return_mean_action_std": float(np.std(rets[True])), "trained_steps": info["trained_steps"],
+            "stopped_early": info["stopped_early"], "recipe": f"experiments/experts/{source_env}_meta.json ppo",
+            "wall_s": round(time.time() - t0, 1)}
+
+
 # --- the record -------------------------------------------------------------------------------------------------
 def shipped_expert(env_name: str) -> dict:
     """The shipped expert's and random returns on the ORIGINAL env (experiments/experts/<env>_meta.json)."""
@@ -222,6 +249,13 @@ def references(args, env, norm, key, old: dict) -> dict:
     if args.expert_clone and "expert_clone" not in refs:
         refs["expert_clone"] = {"run_dir": args.expert_clone,
                                 **loaded_policy_scores(env, args.expert_clone, key, args.eval_episodes)}
+    if args.expert_minutes > 0 and "changed_expert" not in refs:
+        refs["changed_expert"] = train_changed_expert(args.source_env, args.target_env, args.expert_minutes,
+                                                      args.eval_episodes, args.seed)
+        print(f"expert of the changed env (the shipped expert's recipe): mean action "
+              f"{refs['changed_expert']['return_mean_action']:.1f}", flush=True)
+    if "changed_expert" in refs:
+        refs["expert"] = refs["changed_expert"]["return_mean_action"]
     ppo_refs = refs.setdefault("ppo_true_reward", {})
     for alpha in args.ref_alphas:
         if str(alpha) not in ppo_refs:
@@ -256,6 +290,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--ppo-iterations", type=int, default=2000)
     ap.add_argument("--ppo-minutes", type=float, default=10.0, help="wall-clock cap of each PPO learner")
     ap.add_argument("--ref-alphas", type=float, nargs="*", default=[1.0], help="true-reward PPO references")
+    ap.add_argument("--expert-minutes", type=float, default=8.0,
+                    help="budget of the changed env's expert (train_changed_expert); 0: none")
     ap.add_argument("--expert-clone", default=None, help="run dir of a clone of the shipped expert (e.g. BC)")
     ap.add_argument("--eval-episodes", type=int, default=10)
     ap.add_argument("--backend", default="native", help="physics of the changed env (native | mjx)")
@@ -333,7 +369,7 @@ def plot(record: dict, path: Path) -> None:
         b.bar(x + (i - 1) * 0.27, [record["summary"][n][tag] for n in names], 0.27, label=lab)
     b.axhline(0.8, color="gray", ls=":", lw=1)
     b.set_xticks(x, [LABELS[n] for n in names])
-    b.set(ylabel="normalized (1 = true-reward PPO reference)", title="score on the changed dynamics")
+    b.set(ylabel="normalized (1 = expert of the changed env)", title="score on the changed dynamics")
     b.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
