@@ -22,8 +22,9 @@ budget), PPO with the learners' settings and budget on the TRUE reward (one per 
 reaches with the true reward), random actions, and what not re-training gives: each source's own policy and
 --expert-clone (a BC clone of the shipped expert, whose parameters were not shipped) run unchanged on the changed env.
 Score: true return of the mean-action and the stochastic policy over --eval-episodes episodes; normalized =
-(R - R_random) / (R_expert - R_random), R_expert the changed env's expert's mean-action return;
-`normalized_vs_ppo_true` uses the best true-reward PPO reference's mean-action return instead, and
+(R - R_random) / (R_expert - R_random), R_expert the best mean-action return of a true-reward policy on the
+changed env (the recipe expert or a PPO reference, whichever is higher: an honest upper bound);
+`normalized_vs_ppo_true` uses the best same-learner true-reward PPO reference instead, and
 `normalized_vs_shipped` the shipped expert's return on the ORIGINAL dynamics.
 """
 from __future__ import annotations
@@ -49,12 +50,21 @@ CHUNK = 20  # PPO iterations per jitted chunk (one learning-curve point each)
 
 
 # --- sources ----------------------------------------------------------------------------------------------------
-def parse_source(spec: str) -> tuple[str, str | None]:
-    """'NAME' or 'NAME=RUN_DIR' -> (name, run_dir or None)."""
-    name, _, run_dir = spec.partition("=")
+def parse_source(spec: str) -> tuple[str, str, str | None]:
+    """'NAME[:TAG][=RUN_DIR]' -> (row key NAME or NAME:TAG, NAME, run_dir or None). A TAG tells two runs of one
+    source apart (e.g. mairl_s:old=DIR and mairl_s)."""
+    key, _, run_dir = spec.partition("=")
+    name = key.partition(":")[0]
     if name not in SOURCES:
         raise SystemExit(f"error: unknown source '{name}'; choose from {', '.join(SOURCES)}")
-    return name, run_dir or None
+    return key, name, run_dir or None
+
+
+def label(key: str) -> str:
+    """Display name of a row key 'NAME[:TAG][@alphaA]'."""
+    rest, _, alpha = key.partition("@alpha")
+    name, _, tag = rest.partition(":")
+    return LABELS[name] + (f" [{tag}]" if tag else "") + (f" alpha {alpha}" if alpha else "")
 
 
 def source_config(name: str, env: str, preset: str, seed: int, run_dir: str, minutes: float,
@@ -169,12 +179,12 @@ def loaded_policy_scores(env, run_dir: str, key, episodes: int) -> dict:
 
 
 def normalize(row: dict, refs: dict) -> dict:
-    """row with, for each of its return_{mean_action, stochastic}: normalized_* (1 = the changed env's expert,
-    train_changed_expert's mean-action return; the true-reward PPO reference where there is none),
+    """row with, for each of its return_{mean_action, stochastic}: normalized_* (1 = refs['expert'], the best
+    mean-action return of a true-reward policy on the changed env: train_changed_expert's or a PPO reference's),
     normalized_vs_ppo_true_* (1 = the best same-learner true-reward PPO reference) and normalized_vs_shipped_*
     (1 = the shipped expert's return on the ORIGINAL dynamics); 0 = random actions on the changed env."""
     lo = refs["random"]
-    tops = {"normalized": refs.get("expert", refs["reference_best"]), "normalized_vs_ppo_true": refs["reference_best"],
+    tops = {"normalized": refs["expert"], "normalized_vs_ppo_true": refs["reference_best"],
             "normalized_vs_shipped": refs["shipped_expert_original_env"]}
     out = dict(row)
     for tag in ("mean_action", "stochastic"):
@@ -194,14 +204,15 @@ def run_reference(args, env, norm, alpha: float, key) -> dict:
             "wall_s": round(time.time() - t0, 1), "curve": curve}
 
 
-def run_transfer(name: str, run_dir: str, args, env, norm, key) -> dict:
-    """One source: its frozen reward trains a fresh PPO policy on env; scores by the true reward."""
+def run_transfer(run_dir: str, args, env, norm, key) -> dict:
+    """One source: its frozen reward trains a fresh PPO policy on env; scores by the true reward. The entropy
+    weight alpha is the source run's unless --learner-alpha."""
     from mairl_jax.saved_run import open_run
 
     t0 = time.time()
     run = open_run(run_dir)
     r = reward.from_run(run)
-    alpha = run.cfg.train.entropy_weight
+    alpha = run.cfg.train.entropy_weight if args.learner_alpha is None else args.learner_alpha
     ppo = make_ppo(learner_config(args.source_env, args.preset, args.seed), env)
     state, curve = train_ppo(ppo, reward_of(r, alpha), norm, args.ppo_iterations, args.seed, args.ppo_minutes)
     scores = policy_scores(env, ppo.policy, state.policy_params, state.norm, key, args.eval_episodes)
@@ -254,8 +265,6 @@ def references(args, env, norm, key, old: dict) -> dict:
                                                       args.eval_episodes, args.seed)
         print(f"expert of the changed env (the shipped expert's recipe): mean action "
               f"{refs['changed_expert']['return_mean_action']:.1f}", flush=True)
-    if "changed_expert" in refs:
-        refs["expert"] = refs["changed_expert"]["return_mean_action"]
     ppo_refs = refs.setdefault("ppo_true_reward", {})
     for alpha in args.ref_alphas:
         if str(alpha) not in ppo_refs:
@@ -265,6 +274,11 @@ def references(args, env, norm, key, old: dict) -> dict:
     if not ppo_refs:
         raise SystemExit("error: no true-reward reference: pass --ref-alphas")
     refs["reference_best"] = max(v["return_mean_action"] for v in ppo_refs.values())
+    # The normaliser's 1: the best true-reward policy trained on the changed env, by either recipe (the shipped
+    # expert's recipe need not beat the learners' PPO on the true reward).
+    recipe = refs.get("changed_expert", {}).get("return_mean_action", -np.inf)
+    refs["expert"] = max(recipe, refs["reference_best"])
+    refs["expert_from"] = "changed_expert" if recipe >= refs["reference_best"] else "ppo_true_reward"
     return refs
 
 
@@ -273,14 +287,54 @@ def summary(refs: dict, rows: dict) -> dict:
     out = {}
     for name, row in rows.items():
         ppo, stay = normalize(row["ppo"], refs), normalize(row["no_retraining"], refs)
-        out[name] = {"label": LABELS[name], **{k: ppo[k] for k in ppo if k.startswith("normalized")},
+        out[name] = {"label": label(name), **{k: ppo[k] for k in ppo if k.startswith("normalized")},
                      "no_retraining_normalized_mean_action": stay["normalized_mean_action"]}
     return out
 
 
+def markdown(record: dict) -> str:
+    """docs/results/transfer_continuous.md: the references and one row per source, from the record alone."""
+    refs = record["references"]
+    f = lambda x: "-" if x is None else f"{x:.3f}"
+    lines = [f"# Reward transfer, continuous: {record['source_env']} -> {record['target_env']} "
+             f"(mass_scale {record['mass_scale']})", "",
+             f"Commands: {'; '.join(f'`{c}`' for c in record['command'])}", "",
+             f"Commits: {', '.join(record['commit'])}; device: {record['device']}; backend {record['backend']}; "
+             f"seed {record['seed']}; wall s per command: {record['wall_s']}", "",
+             "References on the changed env (true return):", ""]
+    if "changed_expert" in refs:
+        e = refs["changed_expert"]
+        lines.append(f"- expert of the changed env (the shipped expert's recipe, {e['trained_steps']} env steps, "
+                     f"{e['wall_s']} s): mean action {e['return_mean_action']:.1f}, stochastic "
+                     f"{e['return_stochastic']:.1f}")
+    for alpha, r in refs["ppo_true_reward"].items():
+        lines.append(f"- PPO on the true reward, the learners' settings and budget, alpha {alpha} ({r['env_steps']} "
+                     f"env steps, {r['wall_s']} s): mean action {r['return_mean_action']:.1f}, stochastic "
+                     f"{r['return_stochastic']:.1f}")
+    lines.append(f"- random actions: {refs['random']:.1f}; the shipped expert on the ORIGINAL env: "
+                 f"{refs['shipped_expert_original_env']:.1f}")
+    if "expert_clone" in refs:
+        c = refs["expert_clone"]
+        lines.append(f"- not re-trained: {c['run_dir']} (BC clone of the shipped expert) on the changed env: "
+                     f"mean action {c['return_mean_action']:.1f}, stochastic {c['return_stochastic']:.1f}")
+    lines += ["", f"Normalized = (R - R_random) / (R_expert - R_random) on the changed env; R_expert = "
+              f"{refs['expert']:.1f} ({refs['expert_from']}: the best true-reward policy trained there).", "",
+              "| reward from | source on its own env (mean action) | its policy, not re-trained | PPO on the frozen "
+              "reward: mean action / stochastic | same, vs true-reward PPO (best alpha) | PPO env steps, wall s |",
+              "|---|---|---|---|---|---|"]
+    for key, s in record["summary"].items():
+        row = record["runs"][key]
+        lines.append(f"| {s['label']} | {f(row['source'].get('normalized_return_mean_action'))} | "
+                     f"{f(s['no_retraining_normalized_mean_action'])} | {f(s['normalized_mean_action'])} / "
+                     f"{f(s['normalized_stochastic'])} | {f(s['normalized_vs_ppo_true_mean_action'])} / "
+                     f"{f(s['normalized_vs_ppo_true_stochastic'])} | {row['ppo']['env_steps']}, "
+                     f"{row['ppo']['wall_s']} |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--sources", nargs="*", default=list(SOURCES), help="NAME or NAME=RUN_DIR")
+    ap.add_argument("--sources", nargs="*", default=list(SOURCES), help="NAME[:TAG][=RUN_DIR]")
     ap.add_argument("--source-env", default="halfcheetah")
     ap.add_argument("--target-env", default="halfcheetah_heavy", help="registered changed-dynamics env")
     ap.add_argument("--preset", default="cpu", choices=("cpu", "tiny", "paper"))
@@ -293,6 +347,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--expert-minutes", type=float, default=8.0,
                     help="budget of the changed env's expert (train_changed_expert); 0: none")
     ap.add_argument("--expert-clone", default=None, help="run dir of a clone of the shipped expert (e.g. BC)")
+    ap.add_argument("--learner-alpha", type=float, default=None,
+                    help="entropy weight of every transfer learner (default: its source run's); rows get @alphaA")
     ap.add_argument("--eval-episodes", type=int, default=10)
     ap.add_argument("--backend", default="native", help="physics of the changed env (native | mjx)")
     ap.add_argument("--root", default="runs/transfer_continuous", help="source run dirs trained here")
@@ -321,15 +377,18 @@ def main(argv=None) -> dict:
                   "seed": args.seed, "references": refs, "summary": summary(refs, rows), "runs": rows,
                   "wall_s": old.get("wall_s", []) + [round(time.time() - t0, 1)]}
         out.write_text(json.dumps(record, indent=1) + "\n")
+        out.with_suffix(".md").write_text(markdown(record))
         return record
 
     record = write()
     for spec in ([] if args.references_only else args.sources):
-        name, run_dir = parse_source(spec)
-        run_dir = ensure_source(name, run_dir, args, args.seed)
-        rows[name] = run_transfer(name, run_dir, args, env, norm, key)
+        name, base, run_dir = parse_source(spec)
+        if args.learner_alpha is not None:
+            name = f"{name}@alpha{args.learner_alpha}"
+        run_dir = ensure_source(base, run_dir, args, args.seed)
+        rows[name] = run_transfer(run_dir, args, env, norm, key)
         s = summary(refs, {name: rows[name]})[name]
-        print(f"{LABELS[name]}: normalized {s['normalized_mean_action']:.3f} (mean action) "
+        print(f"{label(name)}: normalized {s['normalized_mean_action']:.3f} (mean action) "
               f"{s['normalized_stochastic']:.3f} (stochastic); not re-trained "
               f"{s['no_retraining_normalized_mean_action']:.3f}", flush=True)
         record = write()
@@ -352,12 +411,13 @@ def plot(record: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
-    for alpha, ref in record["references"]["ppo_true_reward"].items():
+    for (alpha, ref), style in zip(record["references"]["ppo_true_reward"].items(), ("k--", "k:", "k-.")):
         c = ref["curve"]
-        a.plot([p["env_steps"] for p in c], [p["true_return_est"] for p in c], "k--", label=f"true reward, alpha {alpha}")
+        a.plot([p["env_steps"] for p in c], [p["true_return_est"] for p in c], style,
+               label=f"true reward, alpha {alpha}")
     for name, row in record["runs"].items():
         c = row["ppo"]["curve"]
-        a.plot([p["env_steps"] for p in c], [p["true_return_est"] for p in c], label=LABELS[name])
+        a.plot([p["env_steps"] for p in c], [p["true_return_est"] for p in c], label=label(name))
     a.set(xlabel="env steps on the changed env", ylabel="true return (per-step mean x 1000)",
           title=f"PPO on frozen rewards: {record['target_env']}")
     a.legend(fontsize=8)
@@ -367,8 +427,8 @@ def plot(record: dict, path: Path) -> None:
                                     ("normalized_stochastic", "re-trained, stochastic"),
                                     ("no_retraining_normalized_mean_action", "source policy, not re-trained"))):
         b.bar(x + (i - 1) * 0.27, [record["summary"][n][tag] for n in names], 0.27, label=lab)
-    b.axhline(0.8, color="gray", ls=":", lw=1)
-    b.set_xticks(x, [LABELS[n] for n in names])
+    b.axhline(0.8, color="gray", ls=":", lw=1)  # the issue's goal
+    b.set_xticks(x, [label(n) for n in names], rotation=20, fontsize=8)
     b.set(ylabel="normalized (1 = expert of the changed env)", title="score on the changed dynamics")
     b.legend(fontsize=8)
     fig.tight_layout()

@@ -115,4 +115,4 @@ def test_script_end_to_end_tiny(tmp_path):
     expect = (row["ppo"]["return_mean_action"] - refs["random"]) / (refs["reference_best"] - refs["random"])
     assert s["normalized_mean_action"] == pytest.approx(expect)
     assert all(np.isfinite(v) for k, v in s.items() if k != "label")
-    assert out.with_suffix(".png").stat().st_size > 0
+    assert out.with_suffix(".png").stat().st_size > 0 and "| AIRL(s) |" in out.with_suffix(".md").read_text()
