@@ -109,6 +109,11 @@ class TrainConfig:
     """Cut the model gradient at a step whose normalised one-step error |s' - F| exceeds this (0 = off)."""
     imagined_horizon: int = 10
     """H of the `imagined` mode."""
+    norm_floor: Literal["exploration", "none"] = "exploration"
+    """Continuous envs: `exploration` floors the expert's per-dimension stds (of obs, actions, state changes) by
+    a quarter of those of num_envs x horizon uniform-random-action transitions drawn at init (normalizer.py: a slow
+    expert's tiny stds put exploring transitions tens of stds out); `none`: expert statistics only (the old
+    default)."""
     grad_clip: float = 10.0
     """Global-norm clip of the policy gradient."""
     buffer_size: int = 1_000_000

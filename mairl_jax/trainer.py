@@ -87,10 +87,13 @@ class Mairl:
     def init(self, key: jax.Array, expert: Transitions) -> TrainState:
         """Fresh state from a PRNG key; expert [M] transitions give the normaliser."""
         s, t = self.env.spec, self.cfg.train
+        k_norm = jax.random.fold_in(key, 7)  # its own stream: the other keys stay those of the expert-only init
         key, k_pol, k_disc, k_dyn, k_env = jax.random.split(key, 5)
-        norm = normalizer.fit(expert.obs, expert.act, expert.next_obs, enabled=not s.discrete)
+        norm = self.normalizer(k_norm, expert)
         tx_pol, tx_disc, tx_dyn = self.optimizers()
-        pol_p = self.policy.init(k_pol, s.obs_dim, norm)
+        # the initial policy is the EXPERT's action marginal (its own std, not the floored one): see Policy.init
+        pol_p = self.policy.init(k_pol, s.obs_dim, normalizer.fit(expert.obs, expert.act, expert.next_obs,
+                                                                   enabled=not s.discrete))
         disc_p = self.disc.init(k_disc, s.obs_dim, s.act_dim)
         dyn_p = self.dynamics.init(k_dyn)
         zero = jnp.int32(0)
@@ -102,6 +105,15 @@ class Mairl:
             env_state=jax.vmap(self.env.reset)(jax.random.split(k_env, t.num_envs)),
             norm=norm, key=key, iteration=zero, env_steps=zero, nonfinite=zero, nonfinite_streak=zero,
         )
+
+    def normalizer(self, key: jax.Array, expert: Transitions) -> normalizer.Normalizer:
+        """The normaliser of D's, F's and the policy's inputs: expert statistics, their stds floored by those of
+        N x T uniform-random-action transitions (train.norm_floor 'exploration', drawn with `key`; a separate
+        stream, so the other init keys are those of the expert-only normaliser) or not ('none')."""
+        s, t = self.env.spec, self.cfg.train
+        if t.norm_floor == "none" or s.discrete:
+            return normalizer.fit(expert.obs, expert.act, expert.next_obs, enabled=not s.discrete)
+        return normalizer.fit_with_exploration(self.env, key, expert, t.num_envs, t.horizon)
 
     # --- the pieces of one iteration -------------------------------------------------------------------
     def update_dynamics(self, state: TrainState, key: jax.Array):

@@ -121,6 +121,32 @@ def test_shipped_demos_are_valid(name):
     assert np.all(np.abs(demos.act) <= 1.0)
 
 
+def test_normaliser_floor_puts_exploring_transitions_at_unit_scale():
+    """The slow expert's stds (joint actions 0.01-0.04) are floored at a quarter of uniform-random-action
+    transitions' (normalizer.FLOOR_FRACTION): the centre stays the expert's, no std shrinks, the action std
+    becomes a quarter of the box's 1/sqrt(3), and exploring transitions sit a few stds out instead of tens; a
+    floor below the expert's stds changes nothing."""
+    from mairl_jax import normalizer
+
+    env = registry.make("ur5_reach", backend="native")
+    expert = data.to_transitions(data.load(EXPERTS / "ur5_reach.npz", obs_dim=15, act_dim=6, env="ur5_reach"))
+    plain = normalizer.fit(expert.obs, expert.act, expert.next_obs)
+    norm = normalizer.fit_with_exploration(env, jax.random.PRNGKey(0), expert, 4, 25)
+    assert float(plain.act_std.max()) < 0.05 and float(norm.act_std.min()) > 0.1
+    for name in ("obs_mean", "act_mean", "delta_mean"):
+        np.testing.assert_array_equal(getattr(norm, name), getattr(plain, name))
+    for name in ("obs_std", "act_std", "delta_std"):
+        assert np.all(np.asarray(getattr(norm, name)) >= np.asarray(getattr(plain, name)))
+    ref = normalizer.exploration(env, jax.random.PRNGKey(1), 4, 25)
+    rms = lambda x: float(jnp.sqrt(jnp.mean(x ** 2)))
+    assert rms(norm.act(ref.act)) < 5 and rms(norm.delta(ref.next_obs - ref.obs)) < 5
+    assert rms(plain.act(ref.act)) > 10 and rms(plain.delta(ref.next_obs - ref.obs)) > 10
+    tiny = plain.replace(obs_std=plain.obs_std * 0.5, act_std=plain.act_std * 0.5, delta_std=plain.delta_std * 0.5)
+    same = normalizer.fit(expert.obs, expert.act, expert.next_obs, floor=tiny)
+    for name in ("obs_std", "act_std", "delta_std"):
+        np.testing.assert_array_equal(getattr(same, name), getattr(plain, name))
+
+
 # reach always; grasp (the same harness path, another ~60 s of compile) with MAIRL_SLOW_TESTS=1
 @pytest.mark.parametrize("name", ["ur5_reach", pytest.param("ur5_grasp", marks=SLOW)])
 def test_tiny_mairl_run_through_the_cli(name, run_cli, tmp_path):
