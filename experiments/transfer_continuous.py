@@ -194,6 +194,37 @@ def normalize(row: dict, refs: dict) -> dict:
     return out
 
 
+def rewards_along(env, r: reward.LearnedReward, act_fn, key, envs: int) -> tuple[np.ndarray, np.ndarray]:
+    """(learned [L, envs], true [L, envs]) rewards of one episode (L = episode_length) of `envs` envs of env
+    under act_fn(obs [E, do], key) -> [E, da]."""
+    def run(key):
+        k_reset, k_act = jax.random.split(key)
+        states = jax.vmap(env.reset)(jax.random.split(k_reset, envs))
+
+        def step(states, k):
+            act = act_fn(states.obs, k)
+            nxt, out = jax.vmap(env.step)(states, act)
+            return nxt, (r(states.obs, act, out.next_obs, out.term), out.reward)
+        return jax.lax.scan(step, states, jax.random.split(k_act, env.spec.episode_length))[1]
+    learned, true = jax.jit(run)(key)
+    return np.asarray(learned), np.asarray(true)
+
+
+def reward_diagnostics(env, r: reward.LearnedReward, act_fns: dict, key, envs: int = 8) -> dict:
+    """Does the frozen reward rank behaviour on the changed env as the true reward does? Per policy of act_fns
+    ({name: act_fn}): mean per-step learned and true reward; 'pearson': of learned vs true per-step rewards over
+    all their transitions pooled. A learner whose policy gets MORE learned reward than the source's policy but less
+    true reward has found where the frozen reward is wrong."""
+    out, pooled = {}, []
+    for name, fn in act_fns.items():
+        learned, true = rewards_along(env, r, fn, key, envs)
+        out[name] = {"learned_reward_per_step": float(learned.mean()), "true_reward_per_step": float(true.mean())}
+        pooled.append((learned.ravel(), true.ravel()))
+    lr, tr = (np.concatenate(x) for x in zip(*pooled))
+    out["pearson"] = float(np.corrcoef(lr, tr)[0, 1])
+    return out
+
+
 def run_reference(args, env, norm, alpha: float, key) -> dict:
     """PPO with the learners' settings and budget on the TRUE reward of the changed env (entropy weight alpha)."""
     t0 = time.time()
@@ -216,8 +247,16 @@ def run_transfer(run_dir: str, args, env, norm, key) -> dict:
     ppo = make_ppo(learner_config(args.source_env, args.preset, args.seed), env)
     state, curve = train_ppo(ppo, reward_of(r, alpha), norm, args.ppo_iterations, args.seed, args.ppo_minutes)
     scores = policy_scores(env, ppo.policy, state.policy_params, state.norm, key, args.eval_episodes)
+    from mairl_jax import actor
+
+    src_pi = actor.from_run(run)
+    diag = reward_diagnostics(env, r, {
+        "learner": evaluate.policy_act_fn(ppo.policy, state.policy_params, state.norm, False),
+        "source_policy": lambda o, k: src_pi.act(o, k),
+        "random": evaluate.random_act_fn(env.spec)}, key, args.diag_envs)
+    stay = policy_scores(env, src_pi.policy, src_pi.params, src_pi.norm, key, args.eval_episodes)
     return {"source_dir": run_dir, "source": source_summary(run_dir), "reward_state_only": r.state_only,
-            "alpha": alpha, "no_retraining": loaded_policy_scores(env, run_dir, key, args.eval_episodes),
+            "alpha": alpha, "no_retraining": stay, "reward_diagnostics": diag,
             "ppo": {**scores, "iterations": int(state.iteration), "env_steps": int(state.env_steps),
                     "wall_s": round(time.time() - t0, 1), "curve": curve}}
 
@@ -329,6 +368,16 @@ def markdown(record: dict) -> str:
                      f"{f(s['normalized_stochastic'])} | {f(s['normalized_vs_ppo_true_mean_action'])} / "
                      f"{f(s['normalized_vs_ppo_true_stochastic'])} | {row['ppo']['env_steps']}, "
                      f"{row['ppo']['wall_s']} |")
+    diag = {k: row["reward_diagnostics"] for k, row in record["runs"].items() if "reward_diagnostics" in row}
+    if diag:
+        lines += ["", "Reward diagnostics on the changed env (reward_diagnostics: one episode of 8 envs per policy; "
+                  "per-step means, learned / true):", "",
+                  "| reward from | Pearson(learned, true) | PPO learner | source policy | random actions |",
+                  "|---|---|---|---|---|"]
+        cell = lambda d: f"{d['learned_reward_per_step']:.3f} / {d['true_reward_per_step']:.3f}"
+        for k, d in diag.items():
+            lines.append(f"| {label(k)} | {d['pearson']:.3f} | {cell(d['learner'])} | {cell(d['source_policy'])} | "
+                         f"{cell(d['random'])} |")
     return "\n".join(lines) + "\n"
 
 
@@ -349,6 +398,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--expert-clone", default=None, help="run dir of a clone of the shipped expert (e.g. BC)")
     ap.add_argument("--learner-alpha", type=float, default=None,
                     help="entropy weight of every transfer learner (default: its source run's); rows get @alphaA")
+    ap.add_argument("--diag-envs", type=int, default=8, help="episodes per policy of reward_diagnostics")
     ap.add_argument("--eval-episodes", type=int, default=10)
     ap.add_argument("--backend", default="native", help="physics of the changed env (native | mjx)")
     ap.add_argument("--root", default="runs/transfer_continuous", help="source run dirs trained here")
