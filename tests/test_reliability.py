@@ -125,6 +125,7 @@ def test_interrupt_budget_and_halt_through_the_host_loop(algo, case, reference, 
         for s in _summaries(algo, run_dir):
             assert s["iterations"] % CHUNK == 0 and s["iterations"] < ITERATIONS, s
         assert (_point(algo, run_dir) / "checkpoints").exists()
+        assert all("return_mean" in s and "state_digest" in s for s in _summaries(algo, run_dir))  # finalized
     else:
         res = _run(algo, run_dir, "--train.fault-nan-grad-from", "5", "--train.max-nonfinite", "2")
         if algo == "sweep":  # a sweep does not stop for one seed: every seed is listed as halted after chunk 2
@@ -135,3 +136,8 @@ def test_interrupt_budget_and_halt_through_the_host_loop(algo, case, reference, 
             assert res.returncode == 3, res.stderr[-3000:]
             assert "non-finite policy updates in a row" in res.stderr and "Traceback" not in res.stderr
             assert "halted at iteration 10" in res.stderr, res.stderr
+            # skipped updates are counted in the metrics rows; the newest checkpoint is the last good one
+            rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+            assert rows[0]["nonfinite"] == 0 and rows[-1]["nonfinite"] == CHUNK, rows
+            steps = sorted(int(p.name.split("_")[1]) for p in (run_dir / "checkpoints").glob("step_*"))
+            assert steps[-1] == CHUNK, steps

@@ -1,5 +1,7 @@
-"""End to end through the CLI on tiny GridWorld: learning, files, determinism, kill/resume, SIGTERM,
-config mismatch, non-finite halt."""
+"""End to end through the CLI as a subprocess on tiny GridWorld, where the process itself is the point:
+learning and the run files, determinism across processes, SIGKILL after a checkpoint and resume, the config
+guard, a bad demo file. SIGTERM, the time budget and the non-finite halt of every algorithm are in
+tests/test_reliability.py (in process, with a real SIGTERM)."""
 import json
 import signal
 import subprocess
@@ -65,11 +67,8 @@ def test_same_seed_same_digest_other_seed_differs(run_cli, straight, tmp_path):
     assert _summary(tmp_path / "s0")["state_digest"] == _summary(straight)["state_digest"]
 
 
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["sigkill", "sigterm"])
-def test_killed_run_resumes_to_the_same_state(run_cli, straight, tmp_path, sig):
-    code = _kill_after_first_checkpoint(tmp_path, sig)
-    if sig == signal.SIGTERM:
-        assert code == 130  # clean exit after writing a checkpoint
+def test_killed_run_resumes_to_the_same_state(run_cli, straight, tmp_path):
+    _kill_after_first_checkpoint(tmp_path, signal.SIGKILL)
     assert list((tmp_path / "checkpoints").glob("step_*"))
     res = run_cli(*SHORT, "--seed", "0", "--run-dir", str(tmp_path))
     assert res.returncode == 0, res.stderr[-2000:]
@@ -90,17 +89,6 @@ def test_changed_config_is_refused_with_a_diff_unless_force_new(run_cli, straigh
     assert res.returncode == 0, res.stderr[-2000:]
 
 
-def test_nonfinite_updates_are_skipped_counted_and_halt(run_cli, tmp_path):
-    res = run_cli(*SHORT, "--seed", "0", "--run-dir", str(tmp_path), "--train.fault-nan-grad-from", "10",
-                  "--train.max-nonfinite", "5")
-    assert res.returncode == 3, res.stderr[-2000:]
-    assert "non-finite policy updates in a row" in res.stderr and "Traceback" not in res.stderr
-    rows = [json.loads(l) for l in (tmp_path / "metrics.jsonl").read_text().splitlines()]
-    assert rows[0]["nonfinite"] == 0 and rows[-1]["nonfinite"] == 10
-    steps = sorted(int(p.name.split("_")[1]) for p in (tmp_path / "checkpoints").glob("step_*"))
-    assert steps[-1] == 10  # the last good checkpoint, before the poisoned chunk
-
-
 def test_bad_demonstration_file_is_one_line_exit_2(run_cli, tmp_path):
     import numpy as np
     bad = tmp_path / "bad.npz"
@@ -109,13 +97,3 @@ def test_bad_demonstration_file_is_one_line_exit_2(run_cli, tmp_path):
     assert res.returncode == 2
     lines = [l for l in res.stderr.splitlines() if l.strip()]
     assert len(lines) == 1 and lines[0].startswith("error:") and str(bad) in lines[0], res.stderr
-
-
-def test_wall_clock_budget_stops_early_and_finalizes(run_cli, tmp_path):
-    # A budget of ~0 s ends the loop after the first chunk (20 of 120 iterations) with a full summary.
-    res = run_cli("--env", "gridworld", "--preset", "tiny", "--run-dir", str(tmp_path), "--train.max-minutes", "1e-4")
-    assert res.returncode == 0, res.stderr[-2000:]
-    assert "stopping early" in res.stdout
-    s = _summary(tmp_path)
-    assert s["iterations"] == 20 and s["env_steps"] == 20 * 16 * 20, s
-    assert (tmp_path / "checkpoints").exists()

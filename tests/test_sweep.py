@@ -1,7 +1,7 @@
 """Tests for mairl_jax.sweep: vmapped seeds sharded over devices vs single runs, padding, files, aggregates.
 
 The end-to-end part runs in two subprocesses (in parallel; they share a persistent compilation cache) with
-XLA_FLAGS=--xla_force_host_platform_device_count=4 set before JAX is imported: this file doubles as their
+XLA_FLAGS=--xla_force_host_platform_device_count=2 set before JAX is imported: this file doubles as their
 script (`python tests/test_sweep.py sweep|single OUT`).
 
 What equality holds (measured, CPU): the vmapped program is not bitwise equal to the single-run program,
@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-SEEDS = 4
-DEVICES = 4
+SEEDS = 2
+DEVICES = 2  # two CPU devices: the mesh, one seed per device, padding and the unsharded vmap (cheap on CI)
 ITERATIONS = 10
 # The affine attention F: with the paper's embedding (the default since 6f40a78) F's next-cell probabilities
 # drift up to 0.053 between sharded and single runs after 10 iterations (measured; data still bitwise equal,
@@ -36,7 +36,7 @@ ATOL = {"pi": 1e-5, "g": 1e-5, "g_ema": 1e-5, "F": 2e-2}
 
 
 # --------------------------------------------------------------------------------------------------------------
-# Worker side (a fresh process with 4 CPU devices)
+# Worker side (a fresh process with DEVICES CPU devices)
 # --------------------------------------------------------------------------------------------------------------
 
 def _record(algo, state) -> dict[str, np.ndarray]:
@@ -77,7 +77,7 @@ def _setup(cfg):
 
 
 def _worker_sweep(out: Path) -> None:
-    """Sharded sweep of 4 seeds, a 3-seed sweep (padded to 4), a rerun (resume); final states as npz."""
+    """Sharded sweep of SEEDS seeds, one seed fewer (padded to SEEDS), a rerun (resume); final states as npz."""
     import shutil
 
     import jax
@@ -105,7 +105,7 @@ def _worker_sweep(out: Path) -> None:
 
 
 def _worker_single(out: Path) -> None:
-    """4 single runs (runner.run) and the unsharded vmap (all 4 seeds on one device); final states as npz."""
+    """SEEDS single runs (runner.run) and the unsharded vmap (all seeds on one device); final states as npz."""
     import jax
 
     from mairl_jax import checkpoint as ckpt
@@ -227,7 +227,7 @@ def test_seed_count_not_a_multiple_of_devices_is_padded(runs):
     assert padded["seeds"] == list(range(SEEDS - 1)) and padded["padded_seeds"] == [SEEDS - 1]
     assert padded["computed_seeds"] == SEEDS and padded["devices"] == DEVICES
     assert not (runs / "padded" / "base" / f"seed_{SEEDS - 1}").exists()
-    # The same program on the same devices: the real seeds are bitwise those of the 4-seed sweep.
+    # The same program on the same devices: the real seeds are bitwise those of the full sweep.
     for k in range(SEEDS - 1):
         assert padded["state_digests"][str(k)] == first["state_digests"][str(k)]
     assert len(padded["metrics"]["return_mean"]["values"]) == SEEDS - 1
