@@ -68,13 +68,16 @@ def label(key: str) -> str:
 
 
 def source_config(name: str, env: str, preset: str, seed: int, run_dir: str, minutes: float,
-                  iterations: int) -> Config:
+                  iterations: int | None) -> Config:
     """The Config of a source trained here: the project's preset of that algorithm, a wall-clock budget."""
     from mairl_jax.baselines import dispatch
+    from mairl_jax.config import preset_config
 
     algo, reward_input = SOURCES[name]
-    cfg = dispatch.config_for(algo, env, preset, reward_input=reward_input, seed=seed, run_dir=run_dir)
-    return dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, max_minutes=minutes, iterations=iterations))
+    top = dict(reward_input=reward_input, seed=seed, run_dir=run_dir)
+    cfg = preset_config(env, preset, **top) if algo == "mairl" else dispatch.config_for(algo, env, preset, **top)
+    its = cfg.train.iterations if iterations is None else iterations  # the preset's unless given
+    return dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, max_minutes=minutes, iterations=its))
 
 
 def ensure_source(name: str, run_dir: str | None, args, seed: int) -> str:
@@ -250,7 +253,7 @@ def run_transfer(run_dir: str, args, env, norm, key) -> dict:
     from mairl_jax import actor
 
     src_pi = actor.from_run(run)
-    diag = reward_diagnostics(env, r, {
+    diag = None if args.diag_envs <= 0 else reward_diagnostics(env, r, {
         "learner": evaluate.policy_act_fn(ppo.policy, state.policy_params, state.norm, False),
         "source_policy": lambda o, k: src_pi.act(o, k),
         "random": evaluate.random_act_fn(env.spec)}, key, args.diag_envs)
@@ -368,7 +371,7 @@ def markdown(record: dict) -> str:
                      f"{f(s['normalized_stochastic'])} | {f(s['normalized_vs_ppo_true_mean_action'])} / "
                      f"{f(s['normalized_vs_ppo_true_stochastic'])} | {row['ppo']['env_steps']}, "
                      f"{row['ppo']['wall_s']} |")
-    diag = {k: row["reward_diagnostics"] for k, row in record["runs"].items() if "reward_diagnostics" in row}
+    diag = {k: row["reward_diagnostics"] for k, row in record["runs"].items() if row.get("reward_diagnostics")}
     if diag:
         lines += ["", "Reward diagnostics on the changed env (reward_diagnostics: one episode of 8 envs per policy; "
                   "per-step means, learned / true):", "",
@@ -389,7 +392,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--preset", default="cpu", choices=("cpu", "tiny", "paper"))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--source-minutes", type=float, default=8.0, help="budget of a source trained here")
-    ap.add_argument("--source-iterations", type=int, default=100_000, help="(the budget stops it first)")
+    ap.add_argument("--source-iterations", type=int, default=None, help="default: the preset's")
     ap.add_argument("--ppo-iterations", type=int, default=2000)
     ap.add_argument("--ppo-minutes", type=float, default=10.0, help="wall-clock cap of each PPO learner")
     ap.add_argument("--ref-alphas", type=float, nargs="*", default=[1.0], help="true-reward PPO references")
@@ -398,7 +401,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--expert-clone", default=None, help="run dir of a clone of the shipped expert (e.g. BC)")
     ap.add_argument("--learner-alpha", type=float, default=None,
                     help="entropy weight of every transfer learner (default: its source run's); rows get @alphaA")
-    ap.add_argument("--diag-envs", type=int, default=8, help="episodes per policy of reward_diagnostics")
+    ap.add_argument("--diag-envs", type=int, default=8, help="episodes per policy of reward_diagnostics (0: none)")
     ap.add_argument("--eval-episodes", type=int, default=10)
     ap.add_argument("--backend", default="native", help="physics of the changed env (native | mjx)")
     ap.add_argument("--root", default="runs/transfer_continuous", help="source run dirs trained here")

@@ -103,7 +103,7 @@ def test_script_end_to_end_tiny(tmp_path):
     out = tmp_path / "t.json"
     rec = tc.main(["--sources", "airl_s", "--preset", "tiny", "--source-iterations", "2", "--source-minutes", "1",
                    "--ppo-iterations", "20", "--eval-episodes", "2", "--expert-minutes", "0",
-                   "--root", str(tmp_path / "runs"), "--out", str(out)])
+                   "--diag-envs", "0", "--root", str(tmp_path / "runs"), "--out", str(out)])
     on_disk = json.loads(out.read_text())
     assert on_disk["summary"] == rec["summary"]
     assert on_disk["mass_scale"] == [list(p) for p in VARIANTS["halfcheetah_heavy"][1]]
