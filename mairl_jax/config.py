@@ -72,7 +72,8 @@ class DynamicsConfig:
     embedding: Literal["mlp", "affine"] = "mlp"
     """Attention: `mlp` = the paper's separate two-layer Q, K, V embeddings and two-layer decoder; `affine` = one
     affine token embedding per token kind, projected by the attention's own Q/K/V matrices, one-layer decoder (the
-    default before; same pointmass returns, worse d F / d a on HalfCheetah: docs/RESULTS.md, Dynamics models)."""
+    default before; same pointmass returns, worse d F / d a on HalfCheetah: docs/RESULTS.md, Dynamics models;
+    GridWorld's presets keep it: on one-hot cells it learns F many times faster)."""
     hidden: int = 32
     """MLP / GRU / token-decoder hidden width."""
     lr: float = 1e-4
@@ -195,7 +196,9 @@ def preset_config(env: str, preset: str, **top) -> Config:
             # paper's 0.1 the policy overshoots the expert's return and g drifts from the true reward.
             entropy_weight=1.0,
         )
-        dyn = DynamicsConfig(lr=1e-3, updates_per_iter=2)
+        # The affine token embedding: of a one-hot cell it is a learned table, which F fits in a few iterations;
+        # the paper's two-layer embeddings fit it far slower (MAIRL(s) seed 0: normalized 0.47 vs 1.02, RESULTS.md).
+        dyn = DynamicsConfig(lr=1e-3, updates_per_iter=2, embedding="affine")
         disc = DiscConfig(updates_per_iter=5, ema=0.02)
         pol = PolicyConfig(lr=1e-3)
         if preset == "tiny":

@@ -25,9 +25,10 @@ import pytest
 SEEDS = 2
 DEVICES = 2  # two CPU devices: the mesh, one seed per device, padding and the unsharded vmap (cheap on CI)
 ITERATIONS = 10
-# The affine attention F: with the paper's embedding (the default since 6f40a78) F's next-cell probabilities
-# drift up to 0.053 between sharded and single runs after 10 iterations (measured; data still bitwise equal,
-# pi and g within 1e-5), which would hide the sweep-machinery check below behind F's rounding sensitivity.
+# The affine attention F (GridWorld's preset default; pinned here so the check does not move with it): with the
+# paper's embedding F's next-cell probabilities drift up to 0.053 between sharded and single runs after 10
+# iterations (measured; data still bitwise equal, pi and g within 1e-5), which would hide the sweep-machinery
+# check below behind F's rounding sensitivity.
 ARGS = ["--env", "gridworld", "--preset", "tiny", "--train.iterations", str(ITERATIONS),
         "--train.iters_per_chunk", "5", "--dynamics.embedding", "affine"]
 # Policy probabilities and rewards agree to ~1e-7 after 10 iterations (measured); the dynamics model's
