@@ -463,27 +463,29 @@ def plot(record: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    fig, (a, b) = plt.subplots(1, 2, figsize=(15, 5.5), gridspec_kw={"width_ratios": [1.1, 1]})
     for (alpha, ref), style in zip(record["references"]["ppo_true_reward"].items(), ("k--", "k:", "k-.")):
         c = ref["curve"]
         a.plot([p["env_steps"] for p in c], [p["true_return_est"] for p in c], style,
                label=f"true reward, alpha {alpha}")
-    for name, row in record["runs"].items():
+    colors = plt.get_cmap("tab20")(np.linspace(0, 1, max(len(record["runs"]), 1)))
+    for (name, row), col in zip(record["runs"].items(), colors):
         c = row["ppo"]["curve"]
-        a.plot([p["env_steps"] for p in c], [p["true_return_est"] for p in c], label=label(name))
+        a.plot([p["env_steps"] for p in c], [p["true_return_est"] for p in c], color=col, lw=1, label=label(name))
     a.set(xlabel="env steps on the changed env", ylabel="true return (per-step mean x 1000)",
           title=f"PPO on frozen rewards: {record['target_env']}")
-    a.legend(fontsize=8)
+    a.legend(fontsize=7, ncol=2, loc="upper left")
     names = list(record["summary"])
-    x = np.arange(len(names))
+    y = np.arange(len(names))
     for i, (tag, lab) in enumerate((("normalized_mean_action", "re-trained, mean action"),
                                     ("normalized_stochastic", "re-trained, stochastic"),
                                     ("no_retraining_normalized_mean_action", "source policy, not re-trained"))):
-        b.bar(x + (i - 1) * 0.27, [record["summary"][n][tag] for n in names], 0.27, label=lab)
-    b.axhline(0.8, color="gray", ls=":", lw=1)  # the goal
-    b.set_xticks(x, [label(n) for n in names], rotation=20, fontsize=8)
-    b.set(ylabel="normalized (1 = expert of the changed env)", title="score on the changed dynamics")
-    b.legend(fontsize=8)
+        b.barh(y + (i - 1) * 0.27, [record["summary"][n][tag] for n in names], 0.27, label=lab)
+    b.axvline(0.8, color="gray", ls=":", lw=1)  # the goal
+    b.set_yticks(y, [label(n) for n in names], fontsize=8)
+    b.invert_yaxis()
+    b.set(xlabel="normalized (1 = best true-reward policy on the changed env)", title="score on the changed dynamics")
+    b.legend(fontsize=8, loc="upper right")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
