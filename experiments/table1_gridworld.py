@@ -1,6 +1,6 @@
 """Table 1 (GridWorld): every method over several seeds, through the CLI.
 
-    python -m experiments.table1_gridworld [--seeds 5] [--jobs 1] [--quick] [--only airl,gail] [--runs-dir runs/table1]
+    python -m experiments.table1_gridworld [--seeds 5] [--jobs 1] [--reuse] [--quick] [--only airl,gail] [--runs-dir runs/table1]
 
 Each (method, seed) is one `python -m mairl_jax.cli --env gridworld --algo A --reward-input R --seed S
 --run-dir DIR --force-new` process (`--quick` adds `--preset tiny`); its summary.json is read back. Writes
@@ -41,9 +41,11 @@ def label(algo: str, reward_input: str) -> str:
     return algo if algo in _NO_REWARD_INPUT else f"{algo}({reward_input})"
 
 
-def command(algo: str, reward_input: str, seed, run_dir, quick: bool) -> list[str]:
+def command(algo: str, reward_input: str, seed, run_dir, quick: bool, reuse: bool = False) -> list[str]:
+    """The CLI command of one (method, seed); reuse: without --force-new, so a finished run is read back and an
+    interrupted one resumes (the CLI's config guard refuses a run dir made with other settings)."""
     cmd = [sys.executable, "-m", "mairl_jax.cli", "--env", "gridworld", "--algo", algo, "--reward-input",
-           reward_input, "--seed", str(seed), "--run-dir", str(run_dir), "--force-new"]
+           reward_input, "--seed", str(seed), "--run-dir", str(run_dir), *([] if reuse else ["--force-new"])]
     return cmd + (["--preset", "tiny"] if quick else [])
 
 
@@ -100,10 +102,10 @@ def learning_curves(methods, seeds, runs_dir: Path, path: Path) -> Path:
     return Path(seed_band(curves, xs, path, ylabel="normalized return (x: fraction of training)"))
 
 
-def run_point(algo: str, reward_input: str, seed: int, runs_dir: Path, quick: bool, env: dict) -> dict:
+def run_point(algo: str, reward_input: str, seed: int, runs_dir: Path, quick: bool, reuse: bool, env: dict) -> dict:
     """Train one (method, seed) through the CLI; its summary.json. Exits on a failed run."""
     run_dir = runs_dir / f"{algo}-{reward_input.replace(',', '')}-s{seed}"
-    cmd = command(algo, reward_input, seed, run_dir, quick)
+    cmd = command(algo, reward_input, seed, run_dir, quick, reuse)
     t0 = time.time()
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
     if proc.returncode != 0:
@@ -120,6 +122,8 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 per method")
     p.add_argument("--quick", action="store_true", help="smoke run: --preset tiny")
     p.add_argument("--only", default="", help="comma-separated algos (default: all)")
+    p.add_argument("--reuse", action="store_true",
+                   help="keep finished runs in --runs-dir and resume interrupted ones (default: retrain all)")
     p.add_argument("--jobs", type=int, default=1, help="CLI processes at once (each uses about one core)")
     p.add_argument("--runs-dir", default=str(ROOT / "runs" / "table1"))
     p.add_argument("--out", default=str(RESULTS / "table1.json"))
@@ -135,7 +139,7 @@ def main(argv=None) -> int:
         return 0
     points = [(algo, ri, seed) for algo, ri in methods for seed in seeds]
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:  # threads only wait on CLI processes
-        summaries = dict(zip(points, pool.map(lambda pt: run_point(*pt, Path(args.runs_dir), args.quick, env),
+        summaries = dict(zip(points, pool.map(lambda pt: run_point(*pt, Path(args.runs_dir), args.quick, args.reuse, env),
                                               points)))
     records = []
     for algo, ri in methods:
