@@ -69,11 +69,11 @@ class DynamicsConfig:
     """Attention: token width."""
     heads: int = 4
     """Attention: heads (d_k = d_v = d_model / heads)."""
-    embedding: Literal["mlp", "affine"] = "mlp"
-    """Attention: `mlp` = the paper's separate two-layer Q, K, V embeddings and two-layer decoder; `affine` = one
-    affine token embedding per token kind, projected by the attention's own Q/K/V matrices, one-layer decoder (the
-    default before; same pointmass returns, worse d F / d a on HalfCheetah: docs/RESULTS.md, Dynamics models;
-    GridWorld's presets keep it: on one-hot cells it learns F many times faster)."""
+    embedding: Literal["affine", "mlp"] = "affine"
+    """Attention: `affine` = one affine token embedding per token kind, projected by the attention's own Q/K/V
+    matrices, one-layer decoder; `mlp` = the paper's separate two-layer Q, K, V embeddings and two-layer decoder
+    (better k-step and Jacobian fits on Ant, but worse policies: GridWorld MAIRL(s) 0.47 vs 1.02, HalfCheetah
+    MAIRL(s,a) 0.66 vs 0.80 mean action at 600 iterations; docs/RESULTS.md, Dynamics models)."""
     hidden: int = 32
     """MLP / GRU / token-decoder hidden width."""
     lr: float = 1e-4
@@ -196,9 +196,7 @@ def preset_config(env: str, preset: str, **top) -> Config:
             # paper's 0.1 the policy overshoots the expert's return and g drifts from the true reward.
             entropy_weight=1.0,
         )
-        # The affine token embedding: of a one-hot cell it is a learned table, which F fits in a few iterations;
-        # the paper's two-layer embeddings fit it far slower (MAIRL(s) seed 0: normalized 0.47 vs 1.02, RESULTS.md).
-        dyn = DynamicsConfig(lr=1e-3, updates_per_iter=2, embedding="affine")
+        dyn = DynamicsConfig(lr=1e-3, updates_per_iter=2)
         disc = DiscConfig(updates_per_iter=5, ema=0.02)
         pol = PolicyConfig(lr=1e-3)
         if preset == "tiny":
