@@ -8,6 +8,8 @@ import jax
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
+# Expensive compiles (MJX sim gradients, whole-script runs) run only with MAIRL_SLOW_TESTS=1: the CI suite's budget.
+SLOW = pytest.mark.skipif(not os.environ.get("MAIRL_SLOW_TESTS"), reason="slow (set MAIRL_SLOW_TESTS=1)")
 CACHE = ROOT / ".jax_cache"
 # In this process too: many tests build the same tiny program again (a new harness is a new jit), so after the
 # first compile the others load it from disk.

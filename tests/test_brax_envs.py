@@ -7,10 +7,11 @@ with MAIRL_SLOW_TESTS=1.
 from __future__ import annotations
 
 import json
-import os
 
 import numpy as np
 import pytest
+
+from conftest import SLOW
 
 jax = pytest.importorskip("jax")
 pytest.importorskip("brax")
@@ -22,7 +23,6 @@ from envs.brax_envs import BraxEnv, to_html  # noqa: E402
 from conftest import FAST_COMPILE  # noqa: E402
 
 N = 2
-SLOW = pytest.mark.skipif(not os.environ.get("MAIRL_SLOW_TESTS"), reason="slow (set MAIRL_SLOW_TESTS=1)")
 
 
 class Compiled:

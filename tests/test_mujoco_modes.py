@@ -5,11 +5,12 @@ imagined modes run on the native MuJoCo backend, as `--backend auto` does on a C
 over MJX took ~240 CPU-s a case); the sim mode needs MJX and compiles at XLA's cheapest optimisation level.
 """
 import dataclasses
-import os
 
 import jax
 import numpy as np
 import pytest
+
+from conftest import SLOW
 
 pytest.importorskip("brax")
 
@@ -29,7 +30,6 @@ def _fake_expert(spec, episodes=2, steps=10, seed=0):
     return data.to_transitions(data.from_episodes(spec.name, eps))
 
 
-SLOW = pytest.mark.skipif(not os.environ.get("MAIRL_SLOW_TESTS"), reason="slow (set MAIRL_SLOW_TESTS=1)")
 # ant-sim compiles MAIRL's update through the MJX step's VJP: ~230 CPU-s even at XLA's cheapest level, so the
 # fast suite runs the sim mode on the pure-JAX pointmass (the same trainer path) and MJX's sim mode only slow.
 CASES = [("halfcheetah", "model"), ("ant", "imagined"), pytest.param("ant", "sim", marks=SLOW), ("pointmass", "sim")]

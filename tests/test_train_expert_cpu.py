@@ -16,12 +16,13 @@ test checks.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 
 import numpy as np
 import pytest
+
+from conftest import SLOW
 
 pytest.importorskip("jax")
 pytest.importorskip("brax")
@@ -30,7 +31,6 @@ pytest.importorskip("mujoco")
 from conftest import ROOT, cli_env  # noqa: E402
 from experiments import train_expert_cpu as tec  # noqa: E402
 
-SLOW = pytest.mark.skipif(not os.environ.get("MAIRL_SLOW_TESTS"), reason="slow (set MAIRL_SLOW_TESTS=1)")
 # float64 MJX vs float64 MuJoCo C, native obs cast to float32 (|obs| <= ~30: rounding <= 2e-6). Measured over
 # 30-50 steps: obs <= 2.1e-6, reward <= 1.1e-7 (halfcheetah); any modelling error is >= 1e-2.
 TOL_X64 = 1e-4

@@ -1,6 +1,6 @@
 """The continuous reward-transfer experiment (experiments/transfer_continuous.py): the changed-dynamics variant
 really changes the dynamics on both backends, the relabel wrapper's reward is the loaded reward, and the script
-runs end to end on a tiny budget."""
+runs end to end on a tiny budget (MAIRL_SLOW_TESTS=1)."""
 from __future__ import annotations
 
 import json
@@ -10,6 +10,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+
+from conftest import SLOW
 
 pytest.importorskip("brax")
 pytest.importorskip("mujoco")
@@ -97,6 +99,7 @@ def test_relabel_reward_equals_the_loaded_reward_function(native_pair):
     assert float(r(s.obs, -a, true_out.next_obs)) == pytest.approx(float(expect), rel=1e-6)  # state only
 
 
+@SLOW  # 65 CPU-s on the 2-core CI machine: native-env programs miss the persistent compile cache
 def test_script_end_to_end_tiny(tmp_path):
     from experiments import transfer_continuous as tc
 
