@@ -10,13 +10,16 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def git_commit(short: bool = False) -> str:
-    """HEAD of the checkout; $MAIRL_COMMIT where the tree is a copy without .git (the GPU machine's)."""
+    """$MAIRL_COMMIT when set (the GPU machine's copy of the tree may carry a stale .git), else HEAD."""
+    if os.environ.get("MAIRL_COMMIT"):
+        sha = os.environ["MAIRL_COMMIT"]
+        return sha[:10] if short else sha
     try:
         args = ["git", "rev-parse", *(["--short"] if short else []), "HEAD"]
         out = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         out = ""
-    return out or os.environ.get("MAIRL_COMMIT", "unknown")
+    return out or "unknown"
 
 
 def device() -> str:
