@@ -61,10 +61,12 @@ def parse_source(spec: str) -> tuple[str, str, str | None]:
 
 
 def label(key: str) -> str:
-    """Display name of a row key 'NAME[:TAG][@alphaA]'."""
+    """Display name of a row key 'NAME[:TAG][@alphaA][@pathwise]'."""
+    key, pathwise = (key[:-len("@pathwise")], True) if key.endswith("@pathwise") else (key, False)
     rest, _, alpha = key.partition("@alpha")
     name, _, tag = rest.partition(":")
-    return LABELS[name] + (f" [{tag}]" if tag else "") + (f" alpha {alpha}" if alpha else "")
+    return (LABELS[name] + (f" [{tag}]" if tag else "") + (f" alpha {alpha}" if alpha else "")
+            + (", pathwise learner" if pathwise else ""))
 
 
 def source_config(name: str, env: str, preset: str, seed: int, run_dir: str, minutes: float,
@@ -165,6 +167,35 @@ def train_ppo(ppo, reward_fn, norm, iterations: int, seed: int, max_minutes: flo
     return state, curve
 
 
+def train_pathwise(run, env, args, seed: int):
+    """(Mairl, TrainState, curve): MAIRL's pathwise learner (trainer.Mairl) on env with D frozen at the source
+    run's EMA parameters (D's learning rate 0) and the source's normaliser, so its reward is exactly the loaded
+    one; policy and F start fresh; the target env's preset otherwise, the source's D / F / policy sizes and alpha.
+    Stops after --ppo-iterations or --ppo-minutes."""
+    from mairl_jax import data
+    from mairl_jax.config import preset_config
+    from mairl_jax.inputs import expert_demos
+    from mairl_jax.trainer import Mairl
+
+    src = run.cfg
+    base = preset_config(args.target_env, args.preset, algo="mairl", reward_input=src.reward_input, seed=seed)
+    cfg = dataclasses.replace(base, disc=dataclasses.replace(src.disc, lr=0.0), dynamics=src.dynamics,
+                              policy=src.policy, train=dataclasses.replace(
+                                  base.train, entropy_weight=src.train.entropy_weight, iterations=args.ppo_iterations))
+    algo = Mairl(cfg, env)
+    expert = data.to_transitions(expert_demos(preset_config(args.source_env, args.preset), env))
+    state = jax.jit(algo.init)(jax.random.PRNGKey(seed), expert)
+    frozen = run.state.disc_ema
+    state = state.replace(disc_params=frozen, disc_ema=frozen, norm=run.norm)
+    chunk, t0, curve = algo.make_chunk(), time.time(), []
+    while int(state.iteration) < args.ppo_iterations and time.time() - t0 < 60 * args.ppo_minutes:
+        state, metrics = chunk(state, expert)
+        curve.append({"iteration": int(state.iteration), "env_steps": int(state.env_steps),
+                      "true_return_est": round(float(jnp.mean(metrics["true_reward"])) * 1000, 1),
+                      "wall_s": round(time.time() - t0, 1)})
+    return algo, state, curve
+
+
 # --- scoring ----------------------------------------------------------------------------------------------------
 def policy_scores(env, policy, params, norm, key, episodes: int) -> dict:
     """{return_mean_action, return_stochastic} of a policy network on env (evaluate's cached programs: every
@@ -247,19 +278,22 @@ def run_transfer(run_dir: str, args, env, norm, key) -> dict:
     run = open_run(run_dir)
     r = reward.from_run(run)
     alpha = run.cfg.train.entropy_weight if args.learner_alpha is None else args.learner_alpha
-    ppo = make_ppo(learner_config(args.source_env, args.preset, args.seed), env)
-    state, curve = train_ppo(ppo, reward_of(r, alpha), norm, args.ppo_iterations, args.seed, args.ppo_minutes)
-    scores = policy_scores(env, ppo.policy, state.policy_params, state.norm, key, args.eval_episodes)
+    if args.learner == "pathwise":
+        learner, state, curve = train_pathwise(run, env, args, args.seed)
+    else:
+        learner = make_ppo(learner_config(args.source_env, args.preset, args.seed), env)
+        state, curve = train_ppo(learner, reward_of(r, alpha), norm, args.ppo_iterations, args.seed, args.ppo_minutes)
+    scores = policy_scores(env, learner.policy, state.policy_params, state.norm, key, args.eval_episodes)
     from mairl_jax import actor
 
     src_pi = actor.from_run(run)
     diag = None if args.diag_envs <= 0 else reward_diagnostics(env, r, {
-        "learner": evaluate.policy_act_fn(ppo.policy, state.policy_params, state.norm, False),
+        "learner": evaluate.policy_act_fn(learner.policy, state.policy_params, state.norm, False),
         "source_policy": lambda o, k: src_pi.act(o, k),
         "random": evaluate.random_act_fn(env.spec)}, key, args.diag_envs)
     stay = policy_scores(env, src_pi.policy, src_pi.params, src_pi.norm, key, args.eval_episodes)
     return {"source_dir": run_dir, "source": source_summary(run_dir), "reward_state_only": r.state_only,
-            "alpha": alpha, "no_retraining": stay, "reward_diagnostics": diag,
+            "alpha": alpha, "learner": args.learner, "no_retraining": stay, "reward_diagnostics": diag,
             "ppo": {**scores, "iterations": int(state.iteration), "env_steps": int(state.env_steps),
                     "wall_s": round(time.time() - t0, 1), "curve": curve}}
 
@@ -401,6 +435,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--expert-clone", default=None, help="run dir of a clone of the shipped expert (e.g. BC)")
     ap.add_argument("--learner-alpha", type=float, default=None,
                     help="entropy weight of every transfer learner (default: its source run's); rows get @alphaA")
+    ap.add_argument("--learner", choices=("ppo", "pathwise"), default="ppo",
+                    help="the re-trained learner: our PPO, or MAIRL's pathwise learner with D frozen (MAIRL sources; "
+                         "rows get @pathwise; its scores are stored under the row's 'ppo' key like PPO's)")
     ap.add_argument("--diag-envs", type=int, default=8, help="episodes per policy of reward_diagnostics (0: none)")
     ap.add_argument("--eval-episodes", type=int, default=10)
     ap.add_argument("--backend", default="native", help="physics of the changed env (native | mjx)")
@@ -438,6 +475,8 @@ def main(argv=None) -> dict:
         name, base, run_dir = parse_source(spec)
         if args.learner_alpha is not None:
             name = f"{name}@alpha{args.learner_alpha}"
+        if args.learner == "pathwise":
+            name = f"{name}@pathwise"
         run_dir = ensure_source(base, run_dir, args, args.seed)
         rows[name] = run_transfer(run_dir, args, env, norm, key)
         s = summary(refs, {name: rows[name]})[name]
