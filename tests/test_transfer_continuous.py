@@ -119,3 +119,29 @@ def test_script_end_to_end_tiny(tmp_path):
     assert s["normalized_mean_action"] == pytest.approx(expect)
     assert all(np.isfinite(v) for k, v in s.items() if k != "label")
     assert out.with_suffix(".png").stat().st_size > 0 and "| AIRL(s) |" in out.with_suffix(".md").read_text()
+
+
+@SLOW
+def test_pathwise_learner_keeps_the_source_reward_frozen(tmp_path, monkeypatch):
+    """--learner pathwise: MAIRL's trainer re-trains on the changed env with D's parameters exactly the source's."""
+    from experiments import transfer_continuous as tc
+    from mairl_jax.saved_run import open_run
+
+    seen = {}
+    real = tc.train_pathwise
+
+    def spy(run, env, args, seed):
+        algo, state, curve = real(run, env, args, seed)
+        diff = lambda x, y: max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(jax.tree.leaves(x), jax.tree.leaves(y)))
+        # D's learning rate is 0; its EMA (the reward) can move by float rounding of the average only
+        seen["drift"] = max(diff(state.disc_params, run.state.disc_ema), diff(state.disc_ema, run.state.disc_ema))
+        return algo, state, curve
+
+    monkeypatch.setattr(tc, "train_pathwise", spy)
+    rec = tc.main(["--sources", "mairl_s", "--preset", "tiny", "--source-iterations", "2", "--source-minutes", "1",
+                   "--ppo-iterations", "4", "--eval-episodes", "2", "--expert-minutes", "0", "--diag-envs", "0",
+                   "--learner", "pathwise", "--root", str(tmp_path / "runs"), "--out", str(tmp_path / "t.json")])
+    row = rec["runs"]["mairl_s@pathwise"]
+    assert row["learner"] == "pathwise" and row["ppo"]["iterations"] >= 4 and seen["drift"] < 1e-6, seen
+    assert open_run(row["source_dir"]).cfg.algo == "mairl"
+    assert all(np.isfinite(v) for k, v in rec["summary"]["mairl_s@pathwise"].items() if k != "label")
