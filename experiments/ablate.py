@@ -22,6 +22,8 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from experiments import provenance
+
 KEYS = ("normalized_return", "normalized_return_mean_action", "return_mean", "wall_s", "env_steps")
 
 
@@ -78,7 +80,8 @@ def main(argv=None) -> int:
             results.setdefault(n, {})[str(s)] = r = fut.result()
             print(f"{n:24s} seed {s}: " + (" ".join(f"{k}={r[k]:.3g}" for k in KEYS[:2] + ("wall_s",) if r.get(k) is not None)
                                            or str(r)), flush=True)
-    record = {"env": args.env, "algo": args.algo, "base": args.base, "variants": variants, "results": results}
+    record = {"env": args.env, "algo": args.algo, "base": args.base, "variants": variants, "results": results,
+              "commit": provenance.git_commit(), "device": provenance.device()}
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(record, indent=1) + "\n")

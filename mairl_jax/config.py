@@ -24,6 +24,11 @@ class PolicyConfig:
     censored-Gaussian log-prob (the tail mass at a bound), so expert actions AT the bound get a real probability;
     `tanh`: tanh-squashed Gaussian (log pi of an expert action at +-1 is about -60 per component);
     `none`: plain Gaussian, actions beyond the box are passed on (the env clips)."""
+    mean_frame: Literal["expert", "none"] = "none"
+    """Continuous envs: `expert` puts the Gaussian mean in the expert's action frame, mu = c + s * m(obs) with c,
+    s the expert's action mean and std (fixed at init), so an Adam step moves the mean in units of the expert's
+    spread, not of the action box (a slow expert's actions are 1-5 % of the box: UR5); `none`: mu = m(obs). The
+    continuous presets use `expert`; `none` is what configs saved before the field load as."""
     init_log_std: float = 0.0
     """Initial log standard deviation of the Gaussian policy."""
     min_log_std: float = -5.0
@@ -216,7 +221,7 @@ def preset_config(env: str, preset: str, **top) -> Config:
                         buffer_size=1_000_000, eval_episodes=100, iters_per_chunk=50, checkpoint_every=2,
                         entropy_weight=1.0)
     cfg = Config(env=env, preset=preset, train=train, demo_episodes=50, demo_steps=1000,
-                 policy=PolicyConfig(lr=1e-3, updates_per_iter=4),
+                 policy=PolicyConfig(lr=1e-3, updates_per_iter=4, mean_frame="expert"),
                  dynamics=DynamicsConfig(lr=3e-4, updates_per_iter=10), disc=DiscConfig(updates_per_iter=2), **top)
     if preset == "cpu":  # K_F = 5: same returns as 10 on pointmass, a third less time per iteration. 3000 iterations
         # (2.4M env steps) take ~25 min on 2 cores with the native MuJoCo backend; its evaluations are cheap.

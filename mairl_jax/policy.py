@@ -48,15 +48,21 @@ class Policy:
     def init(self, key: jax.Array, obs_dim: int, norm=None):
         """Parameters for obs of length obs_dim. Continuous with the expert normaliser `norm`: the initial policy
         is the expert's action marginal (mean act_mean clipped into the box, std act_std * exp(init_log_std)),
-        so that expert actions and the policy's own samples start equally likely (the AIRL logit uses log pi)."""
+        so that expert actions and the policy's own samples start equally likely (the AIRL logit uses log pi).
+        With cfg.mean_frame 'expert' the params also hold that frame, {'mean_frame': {'center', 'scale'} [da]},
+        constant in training (see _gaussian)."""
         params = self.net.init(key, jnp.zeros((obs_dim,)))
         if self.discrete or norm is None:
             return params
+        center = jnp.clip(norm.act_mean, -0.9, 0.9)
+        framed = self.cfg.mean_frame == "expert"
         mlp = dict(params["params"]["MLP_0"])
         last = max((k for k in mlp if k.startswith("Dense_")), key=lambda k: int(k[len("Dense_"):]))
         # raw log-std output 0 means log_std = init_log_std (see _gaussian): the head's bias sets mu and log sigma
-        mlp[last] = {**mlp[last], "bias": jnp.concatenate([jnp.clip(norm.act_mean, -0.9, 0.9), jnp.log(norm.act_std)])}
-        return {**params, "params": {**params["params"], "MLP_0": mlp}}
+        mu_bias = jnp.zeros_like(center) if framed else center
+        mlp[last] = {**mlp[last], "bias": jnp.concatenate([mu_bias, jnp.log(norm.act_std)])}
+        params = {**params, "params": {**params["params"], "MLP_0": mlp}}
+        return {**params, "mean_frame": {"center": center, "scale": norm.act_std}} if framed else params
 
     def noise(self, key: jax.Array, batch_shape: tuple) -> jax.Array:
         """eps [*batch_shape, act_dim]: standard normal (continuous) or standard Gumbel (discrete)."""
@@ -65,10 +71,9 @@ class Policy:
 
     def act(self, params, obs_n: jax.Array, eps: jax.Array) -> tuple[jax.Array, jax.Array]:
         """Reparameterised action and its log-prob: obs_n [..., do], eps [..., da] -> ([..., da], [...])."""
-        out = self.net.apply(params, obs_n)
         if self.discrete:
-            return gumbel_straight_through(out, eps, self.cfg.gumbel_tau)
-        mu, log_std = self._gaussian(out)
+            return gumbel_straight_through(self.logits(params, obs_n), eps, self.cfg.gumbel_tau)
+        mu, log_std = self._gaussian(params, obs_n)
         u = mu + jnp.exp(log_std) * eps
         bound = self.cfg.action_bound
         if bound == "tanh":
@@ -81,10 +86,9 @@ class Policy:
 
     def log_prob(self, params, obs_n: jax.Array, action: jax.Array) -> jax.Array:
         """log pi(action | obs): obs_n [..., do], action [..., da] (one-hot if discrete) -> [...]."""
-        out = self.net.apply(params, obs_n)
         if self.discrete:
-            return jnp.sum(action * jax.nn.log_softmax(out), axis=-1)
-        mu, log_std = self._gaussian(out)
+            return jnp.sum(action * jax.nn.log_softmax(self.logits(params, obs_n)), axis=-1)
+        mu, log_std = self._gaussian(params, obs_n)
         bound = self.cfg.action_bound
         if bound == "clip":
             return jnp.sum(_censored_logp(action, mu, log_std), axis=-1)
@@ -94,10 +98,9 @@ class Policy:
 
     def mode(self, params, obs_n: jax.Array) -> jax.Array:
         """Deterministic action [..., da]: the mean (squashed or clipped) or the most likely one-hot action."""
-        out = self.net.apply(params, obs_n)
         if self.discrete:
-            return jax.nn.one_hot(jnp.argmax(out, -1), self.act_dim)
-        mu, _ = self._gaussian(out)
+            return jax.nn.one_hot(jnp.argmax(self.logits(params, obs_n), -1), self.act_dim)
+        mu, _ = self._gaussian(params, obs_n)
         return {"tanh": jnp.tanh, "clip": lambda m: jnp.clip(m, -1.0, 1.0)}.get(self.cfg.action_bound, lambda m: m)(mu)
 
     def logits(self, params, obs_n: jax.Array) -> jax.Array:
@@ -108,8 +111,12 @@ class Policy:
         """Discrete only: action probabilities [..., da]."""
         return jax.nn.softmax(self.net.apply(params, obs_n), -1)
 
-    def _gaussian(self, out: jax.Array) -> tuple[jax.Array, jax.Array]:
-        mu, raw = jnp.split(out, 2, axis=-1)
+    def _gaussian(self, params, obs_n: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """(mu, log_std) [..., da] of the Gaussian before squashing / clipping."""
+        mu, raw = jnp.split(self.net.apply({"params": params["params"]}, obs_n), 2, axis=-1)
+        frame = params.get("mean_frame")
+        if frame is not None:  # fixed at init: the gradient must not move the frame itself
+            mu = jax.lax.stop_gradient(frame["center"]) + jax.lax.stop_gradient(frame["scale"]) * mu
         log_std = jnp.clip(self.cfg.init_log_std + raw, self.cfg.min_log_std, self.cfg.max_log_std)
         return mu, log_std
 
