@@ -15,7 +15,8 @@ $AB --env ur5_reach --base "$BASE" --parallel 10 --first-core 0 --root /tmp/ab/r
   --variant frame_tanh_wide="--policy.action-bound tanh --policy.hidden 64 --disc.hidden 64" \
   > $OUT/ablate_reach.txt 2>&1 &
 $AB --env ur5_grasp --base "$BASE" --parallel 6 --first-core 10 --root /tmp/ab/grasp --out $OUT/ablate_grasp.json \
-  --variant frame_clip= --variant frame_tanh="--policy.action-bound tanh" \
+  --variant frame_tanh="--policy.action-bound tanh" \
+  --variant frame_tanh_wide="--policy.action-bound tanh --policy.hidden 64 --disc.hidden 64" \
   --variant none_tanh="--policy.mean-frame none --policy.action-bound tanh" \
   > $OUT/ablate_grasp.txt 2>&1 &
 wait

@@ -19,11 +19,12 @@ class PolicyConfig:
     """Adam learning rate of the policy."""
     updates_per_iter: int = 1
     """Pathwise policy updates per iteration, each on its own 1/U share of the N envs' segments (N % U == 0)."""
-    action_bound: Literal["clip", "tanh", "none"] = "clip"
+    action_bound: Literal["auto", "clip", "tanh", "none"] = "clip"
     """Continuous envs: how actions meet the env's [-1, 1] box. `clip`: a = clip(mu + sigma eps) with the
     censored-Gaussian log-prob (the tail mass at a bound), so expert actions AT the bound get a real probability;
     `tanh`: tanh-squashed Gaussian (log pi of an expert action at +-1 is about -60 per component);
-    `none`: plain Gaussian, actions beyond the box are passed on (the env clips)."""
+    `none`: plain Gaussian, actions beyond the box are passed on (the env clips); `auto`: per dimension, `clip`
+    where some expert action lies at the bound, `tanh` where all are interior (policy.expert_at_bound)."""
     mean_frame: Literal["expert", "none"] = "none"
     """Continuous envs: `expert` puts the Gaussian mean in the expert's action frame, mu = c + s * m(obs) with c,
     s the expert's action mean and std (fixed at init), so an Adam step moves the mean in units of the expert's

@@ -45,14 +45,17 @@ class Policy:
     def net(self) -> _PolicyNet:
         return _PolicyNet(self.cfg, self.act_dim if self.discrete else 2 * self.act_dim)
 
-    def init(self, key: jax.Array, obs_dim: int, norm=None):
+    def init(self, key: jax.Array, obs_dim: int, norm=None, expert_act: jax.Array | None = None):
         """Parameters for obs of length obs_dim. Continuous with the expert normaliser `norm`: the initial policy
         is the expert's action marginal (mean act_mean clipped into the box, std act_std * exp(init_log_std)),
         so that expert actions and the policy's own samples start equally likely (the AIRL logit uses log pi).
         With cfg.mean_frame 'expert' the params also hold that frame, {'mean_frame': {'center', 'scale'} [da]},
-        constant in training (see _gaussian)."""
+        constant in training (see _gaussian); with cfg.action_bound 'auto' the dimensions that are clipped,
+        {'action_box': {'clip'}} [da] (expert_at_bound of the expert's actions expert_act [M, da]), also constant."""
         params = self.net.init(key, jnp.zeros((obs_dim,)))
         if self.discrete or norm is None:
+            if self.cfg.action_bound == "auto" and not self.discrete:
+                params = {**params, "action_box": {"clip": expert_at_bound(None, self.act_dim)}}
             return params
         center = jnp.clip(norm.act_mean, -0.9, 0.9)
         framed = self.cfg.mean_frame == "expert"
@@ -62,7 +65,11 @@ class Policy:
         mu_bias = jnp.zeros_like(center) if framed else center
         mlp[last] = {**mlp[last], "bias": jnp.concatenate([mu_bias, jnp.log(norm.act_std)])}
         params = {**params, "params": {**params["params"], "MLP_0": mlp}}
-        return {**params, "mean_frame": {"center": center, "scale": norm.act_std}} if framed else params
+        if framed:
+            params = {**params, "mean_frame": {"center": center, "scale": norm.act_std}}
+        if self.cfg.action_bound == "auto":
+            params = {**params, "action_box": {"clip": expert_at_bound(expert_act, self.act_dim)}}
+        return params
 
     def noise(self, key: jax.Array, batch_shape: tuple) -> jax.Array:
         """eps [*batch_shape, act_dim]: standard normal (continuous) or standard Gumbel (discrete)."""
@@ -75,33 +82,40 @@ class Policy:
             return gumbel_straight_through(self.logits(params, obs_n), eps, self.cfg.gumbel_tau)
         mu, log_std = self._gaussian(params, obs_n)
         u = mu + jnp.exp(log_std) * eps
-        bound = self.cfg.action_bound
-        if bound == "tanh":
-            logp = jnp.sum(_normal_logpdf(eps, log_std) - _log_tanh_jacobian(u), axis=-1)
-            return jnp.tanh(u), logp
-        if bound == "clip":
-            a = jnp.clip(u, -1.0, 1.0)
-            return a, jnp.sum(_censored_logp(a, mu, log_std), axis=-1)
-        return u, jnp.sum(_normal_logpdf(eps, log_std), axis=-1)
+        clipped = jnp.clip(u, -1.0, 1.0)
+        per_kind = {"tanh": (jnp.tanh(u), _normal_logpdf(eps, log_std) - _log_tanh_jacobian(u)),
+                    "clip": (clipped, _censored_logp(clipped, mu, log_std)),
+                    "none": (u, _normal_logpdf(eps, log_std))}
+        a, logp = self._per_dimension(params, per_kind)
+        return a, jnp.sum(logp, axis=-1)
 
     def log_prob(self, params, obs_n: jax.Array, action: jax.Array) -> jax.Array:
         """log pi(action | obs): obs_n [..., do], action [..., da] (one-hot if discrete) -> [...]."""
         if self.discrete:
             return jnp.sum(action * jax.nn.log_softmax(self.logits(params, obs_n)), axis=-1)
         mu, log_std = self._gaussian(params, obs_n)
-        bound = self.cfg.action_bound
-        if bound == "clip":
-            return jnp.sum(_censored_logp(action, mu, log_std), axis=-1)
-        u = jnp.arctanh(jnp.clip(action, -1 + 1e-6, 1 - 1e-6)) if bound == "tanh" else action
-        logp = _normal_logpdf((u - mu) * jnp.exp(-log_std), log_std)
-        return jnp.sum(logp - _log_tanh_jacobian(u) if bound == "tanh" else logp, axis=-1)
+        density = lambda u: _normal_logpdf((u - mu) * jnp.exp(-log_std), log_std)
+        u = jnp.arctanh(jnp.clip(action, -1 + 1e-6, 1 - 1e-6))
+        per_kind = {"tanh": (None, density(u) - _log_tanh_jacobian(u)),
+                    "clip": (None, _censored_logp(action, mu, log_std)), "none": (None, density(action))}
+        return jnp.sum(self._per_dimension(params, per_kind)[1], axis=-1)
 
     def mode(self, params, obs_n: jax.Array) -> jax.Array:
         """Deterministic action [..., da]: the mean (squashed or clipped) or the most likely one-hot action."""
         if self.discrete:
             return jax.nn.one_hot(jnp.argmax(self.logits(params, obs_n), -1), self.act_dim)
         mu, _ = self._gaussian(params, obs_n)
-        return {"tanh": jnp.tanh, "clip": lambda m: jnp.clip(m, -1.0, 1.0)}.get(self.cfg.action_bound, lambda m: m)(mu)
+        per_kind = {"tanh": (jnp.tanh(mu), None), "clip": (jnp.clip(mu, -1.0, 1.0), None), "none": (mu, None)}
+        return self._per_dimension(params, per_kind)[0]
+
+    def _per_dimension(self, params, per_kind: dict):
+        """The (action, per-component log-prob) pair of cfg.action_bound from per_kind {kind: (a, logp)}; `auto`
+        takes each dimension's from `clip` where params['action_box']['clip'] is set, else from `tanh`."""
+        if self.cfg.action_bound != "auto":
+            return per_kind[self.cfg.action_bound]
+        at_bound = jax.lax.stop_gradient(params["action_box"]["clip"]) > 0.5
+        pick = lambda c, t: None if c is None else jnp.where(at_bound, c, t)
+        return tuple(pick(c, t) for c, t in zip(per_kind["clip"], per_kind["tanh"]))
 
     def logits(self, params, obs_n: jax.Array) -> jax.Array:
         """Discrete only: action logits [..., da]."""
@@ -119,6 +133,16 @@ class Policy:
             mu = jax.lax.stop_gradient(frame["center"]) + jax.lax.stop_gradient(frame["scale"]) * mu
         log_std = jnp.clip(self.cfg.init_log_std + raw, self.cfg.min_log_std, self.cfg.max_log_std)
         return mu, log_std
+
+
+def expert_at_bound(expert_act: jax.Array | None, act_dim: int) -> jax.Array:
+    """[act_dim] float 1.0 where some expert action [M, act_dim] lies at the box's bound (|a| >= 1 - 1e-3), so
+    the `auto` action bound clips that dimension (a tanh squash gives such actions log pi ~ -60 per component,
+    which D then uses to tell the expert apart); 0.0 where every expert action is interior (tanh: smooth, its
+    gradient never vanishes). No expert actions: clip everywhere."""
+    if expert_act is None:
+        return jnp.ones((act_dim,), jnp.float32)
+    return jnp.any(jnp.abs(expert_act) >= 1.0 - 1e-3, axis=0).astype(jnp.float32)
 
 
 def gumbel_straight_through(logits: jax.Array, gumbel: jax.Array, tau: float):

@@ -93,7 +93,7 @@ class Mairl:
         tx_pol, tx_disc, tx_dyn = self.optimizers()
         # the initial policy is the EXPERT's action marginal (its own std, not the floored one): see Policy.init
         pol_p = self.policy.init(k_pol, s.obs_dim, normalizer.fit(expert.obs, expert.act, expert.next_obs,
-                                                                   enabled=not s.discrete))
+                                                                   enabled=not s.discrete), expert.act)
         disc_p = self.disc.init(k_disc, s.obs_dim, s.act_dim)
         dyn_p = self.dynamics.init(k_dyn)
         zero = jnp.int32(0)

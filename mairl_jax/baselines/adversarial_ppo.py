@@ -179,7 +179,7 @@ class AdversarialPpo:
         spec = self.ppo.env.spec
         norm = normalizer.fit(expert.obs, expert.act, expert.next_obs, enabled=not spec.discrete)
         params = self.critic.init(k_disc, spec.obs_dim, spec.act_dim)
-        return AdvState(ppo=self.ppo.init(k_ppo, norm), disc_params=params, disc_opt=self.tx.init(params),
+        return AdvState(ppo=self.ppo.init(k_ppo, norm, expert.act), disc_params=params, disc_opt=self.tx.init(params),
                         disc_ema=params, iteration=jnp.int32(0), key=key)
 
     def update_disc(self, state: AdvState, rollout: Rollout, expert, key: jax.Array):

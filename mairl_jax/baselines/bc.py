@@ -67,7 +67,7 @@ class Bc:
     def init(self, key: jax.Array, expert: Transitions) -> BcState:
         k_pol, key = jax.random.split(key)
         norm = normalizer.fit(expert.obs, expert.act, expert.next_obs, enabled=not self.env.spec.discrete)
-        params = self.policy.init(k_pol, self.env.spec.obs_dim, norm)
+        params = self.policy.init(k_pol, self.env.spec.obs_dim, norm, expert.act)
         return BcState(policy_params=params, opt=self.tx.init(params), norm=norm, key=key,
                        iteration=jnp.int32(0), env_steps=jnp.int32(0))
 

@@ -186,11 +186,12 @@ class Ppo:
     def tx(self) -> optax.GradientTransformation:
         return optax.chain(optax.clip_by_global_norm(self.cfg.max_grad_norm), optax.adam(self.cfg.lr, eps=1e-5))
 
-    def init(self, key: jax.Array, norm: Normalizer) -> PpoState:
-        """Fresh state from a PRNG key (norm: the expert normaliser, identity for one-hot envs)."""
+    def init(self, key: jax.Array, norm: Normalizer, expert_act: jax.Array | None = None) -> PpoState:
+        """Fresh state from a PRNG key (norm: the expert normaliser, identity for one-hot envs; expert_act [M, da]:
+        the expert's actions, for Policy.init)."""
         k_pol, k_val, k_env, key = jax.random.split(key, 4)
         obs_dim = self.env.spec.obs_dim
-        pol = self.policy.init(k_pol, obs_dim, norm)
+        pol = self.policy.init(k_pol, obs_dim, norm, expert_act)
         val = self.value_net.init(k_val, jnp.zeros((obs_dim,)))
         env_state = jax.vmap(self.env.reset)(jax.random.split(k_env, self.cfg.num_envs))
         zero = jnp.int32(0)
