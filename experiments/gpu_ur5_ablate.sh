@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# One GPU-machine command, CPU cores only: MAIRL(s,a) variants on ur5_reach (cores 0-9) and ur5_grasp (cores
+# One GPU-machine command, CPU cores only: MAIRL(s,a) variants (defaults = the continuous preset: mean frame
+# `expert`, action bound `auto`, i.e. tanh on UR5) on ur5_reach (cores 0-9) and ur5_grasp (cores
 # 10-15) side by side, 2 seeds each, one core and XLA thread per CLI run, BUDGET minutes per run
 # (experiments/ablate.py). Summaries as JSON, per-run metrics.jsonl and logs come back under $OUT.
 #   MAIRL_COMMIT=$(git rev-parse HEAD) BUDGET=8 bash experiments/gpu_ur5_ablate.sh   (carry .whl)
@@ -9,15 +10,11 @@ export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 BASE="--reward-input s,a --train.eval-episodes 100 --train.max-minutes ${BUDGET:-8}"
 AB="python3 -m experiments.ablate --algo mairl --seeds 0 1 --threads 1"
 $AB --env ur5_reach --base "$BASE" --parallel 10 --first-core 0 --root /tmp/ab/reach --out $OUT/ablate_reach.json \
-  --variant frame_clip= --variant frame_tanh="--policy.action-bound tanh" \
-  --variant none_tanh="--policy.mean-frame none --policy.action-bound tanh" \
-  --variant frame_tanh_lr3e-4="--policy.action-bound tanh --policy.lr 3e-4" \
-  --variant frame_tanh_wide="--policy.action-bound tanh --policy.hidden 64 --disc.hidden 64" \
+  --variant default= --variant clip="--policy.action-bound clip" --variant no_frame="--policy.mean-frame none" \
+  --variant lr3e-4="--policy.lr 3e-4" --variant wide="--policy.hidden 64 --disc.hidden 64" \
   > $OUT/ablate_reach.txt 2>&1 &
 $AB --env ur5_grasp --base "$BASE" --parallel 6 --first-core 10 --root /tmp/ab/grasp --out $OUT/ablate_grasp.json \
-  --variant frame_tanh="--policy.action-bound tanh" \
-  --variant frame_tanh_wide="--policy.action-bound tanh --policy.hidden 64 --disc.hidden 64" \
-  --variant none_tanh="--policy.mean-frame none --policy.action-bound tanh" \
+  --variant default= --variant wide="--policy.hidden 64 --disc.hidden 64" --variant no_frame="--policy.mean-frame none" \
   > $OUT/ablate_grasp.txt 2>&1 &
 wait
 cd /tmp/ab && find . -name metrics.jsonl -o -name summary.json -o -name '*.log' | tar cf $OUT/ablate_runs.tar -T -

@@ -222,7 +222,7 @@ def preset_config(env: str, preset: str, **top) -> Config:
                         buffer_size=1_000_000, eval_episodes=100, iters_per_chunk=50, checkpoint_every=2,
                         entropy_weight=1.0)
     cfg = Config(env=env, preset=preset, train=train, demo_episodes=50, demo_steps=1000,
-                 policy=PolicyConfig(lr=1e-3, updates_per_iter=4, mean_frame="expert"),
+                 policy=PolicyConfig(lr=1e-3, updates_per_iter=4, mean_frame="expert", action_bound="auto"),
                  dynamics=DynamicsConfig(lr=3e-4, updates_per_iter=10), disc=DiscConfig(updates_per_iter=2), **top)
     if preset == "cpu":  # K_F = 5: same returns as 10 on pointmass, a third less time per iteration. 3000 iterations
         # (2.4M env steps) take ~25 min on 2 cores with the native MuJoCo backend; its evaluations are cheap.

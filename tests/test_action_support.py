@@ -1,6 +1,7 @@
 """The policy family gives the shipped experts' actions real probability (issue: clipped +-1 expert actions).
 
-Under the INITIAL policy of the continuous presets, on the shipped HalfCheetah / Ant demonstrations:
+Under the INITIAL policy of the continuous presets (`auto` bound: clipped where the expert reaches +-1, tanh where
+it stays inside, as UR5's slow experts do), on the shipped HalfCheetah / Ant / UR5 demonstrations:
 - HalfCheetah: the mean -log pi of expert actions is at most 2x the mean -log pi of the policy's own samples.
   That ratio is only meaningful where -log pi is well away from 0: Ant's expert acts with std 0.1-0.5, so its
   densities exceed 1 and -log pi is ~0.3-0.7 nats for 8 components. The unit-free form checked on both envs:
@@ -22,7 +23,7 @@ from mairl_jax.config import preset_config
 from mairl_jax.policy import Policy
 
 EXPERTS = Path(__file__).resolve().parent.parent / "experiments" / "experts"
-DIMS = {"halfcheetah": (17, 6), "ant": (27, 8)}
+DIMS = {"halfcheetah": (17, 6), "ant": (27, 8), "ur5_reach": (15, 6), "ur5_grasp": (21, 7)}
 
 
 def _neg_logp(env: str, bound: str, n: int = 4096):
@@ -35,7 +36,7 @@ def _neg_logp(env: str, bound: str, n: int = 4096):
     cfg = preset_config(env, "cpu")
     policy = Policy(dataclasses.replace(cfg.policy, action_bound=bound), act_dim, discrete=False)
     norm = normalizer.fit(exp.obs, exp.act, exp.next_obs)
-    params = policy.init(jax.random.PRNGKey(0), obs_dim, norm)
+    params = policy.init(jax.random.PRNGKey(0), obs_dim, norm, exp.act)
     obs_n = norm.obs(obs)
     own, own_logp = policy.act(params, obs_n, policy.noise(jax.random.PRNGKey(1), (n,)))
     np.testing.assert_allclose(policy.log_prob(params, obs_n, own), own_logp, rtol=1e-4, atol=1e-4)
