@@ -39,7 +39,10 @@ class PolicyConfig:
     gumbel_tau: float = 1.0
     """Discrete envs: Gumbel-softmax temperature of the straight-through estimator."""
     bc_batch: int = 512
-    """BC only: expert transitions per gradient step (BC has no discriminator, so not disc.batch)."""
+    """BC (and bc_init_steps): expert transitions per gradient step (BC has no discriminator, so not disc.batch)."""
+    bc_init_steps: int = 0
+    """MAIRL / MGAIL: Adam steps (lr, clip as the policy's) of behavioural cloning on the expert's actions before
+    training, so the policy starts from a clone of the expert instead of its action marginal (0 = off, the paper)."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -16,6 +16,7 @@ import optax
 
 from envs.base import Env
 from mairl_jax import buffer as rb
+from mairl_jax import cloning
 from mairl_jax import diagnostics
 from mairl_jax import normalizer
 from mairl_jax.config import Config
@@ -94,6 +95,9 @@ class Mairl:
         # the initial policy is the EXPERT's action marginal (its own std, not the floored one): see Policy.init
         pol_p = self.policy.init(k_pol, s.obs_dim, normalizer.fit(expert.obs, expert.act, expert.next_obs,
                                                                    enabled=not s.discrete), expert.act)
+        if self.cfg.policy.bc_init_steps > 0:  # its own key stream: the other init keys stay as without it
+            pol_p, _ = cloning.clone_expert(self.policy, pol_p, norm, expert, jax.random.fold_in(key, 11),
+                                            self.cfg.policy.bc_init_steps, self.cfg.policy.bc_batch, tx_pol)
         disc_p = self.disc.init(k_disc, s.obs_dim, s.act_dim)
         dyn_p = self.dynamics.init(k_dyn)
         zero = jnp.int32(0)

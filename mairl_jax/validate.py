@@ -88,6 +88,7 @@ FIELDS: dict[str, tuple[Predicate, Any]] = {
     "policy.hidden": int_at_least(1),
     "policy.updates_per_iter": int_at_least(1),
     "policy.depth": int_at_least(0),
+    "policy.bc_init_steps": int_at_least(0),
     "policy.lr": positive(),
     "policy.init_log_std": finite(),
     "policy.min_log_std": finite(),

@@ -16,6 +16,7 @@ from flax import struct
 from envs.base import Env
 from mairl_jax import evaluate, normalizer
 from mairl_jax.baselines.dispatch import Harness, bind_data, run_loop, start
+from mairl_jax.cloning import bc_loss
 from mairl_jax.config import Config
 from mairl_jax.data import sample as sample_expert
 from mairl_jax.normalizer import Normalizer
@@ -43,12 +44,6 @@ class BcState:
     key: jax.Array
     iteration: jax.Array  # [] int32, gradient steps done
     env_steps: jax.Array  # [] int32, always 0
-
-
-def bc_loss(params, policy: Policy, norm: Normalizer, batch: Transitions):
-    """Mean negative log-likelihood of expert actions [B]. Returns (loss, metrics)."""
-    nll = -jnp.mean(policy.log_prob(params, norm.obs(batch.obs), batch.act))
-    return nll, {"bc_nll": nll}
 
 
 @dataclasses.dataclass(frozen=True)
