@@ -17,6 +17,9 @@ class PolicyConfig:
     """Hidden layers of the policy MLP."""
     lr: float = 3e-4
     """Adam learning rate of the policy."""
+    lr_decay: Literal["none", "linear"] = "none"
+    """MAIRL / MGAIL: `linear` decays the policy's learning rate linearly to 0 over the policy updates of
+    train.iterations (so a run's last policies differ little; set train.iterations to what the budget holds)."""
     updates_per_iter: int = 1
     """Pathwise policy updates per iteration, each on its own 1/U share of the N envs' segments (N % U == 0)."""
     action_bound: Literal["auto", "clip", "tanh", "none"] = "clip"

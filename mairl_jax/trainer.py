@@ -82,7 +82,11 @@ class Mairl:
     def optimizers(self):
         """(policy, disc, dynamics) optax transformations."""
         c = self.cfg
-        pol = optax.chain(optax.clip_by_global_norm(c.train.grad_clip), optax.adam(c.policy.lr))
+        lr = c.policy.lr
+        if c.policy.lr_decay == "linear":  # to 0 at train.iterations: the last policies differ little
+            updates = max(1, (c.train.iterations - c.train.warmup_iters) * c.policy.updates_per_iter)
+            lr = optax.linear_schedule(c.policy.lr, 0.0, updates)
+        pol = optax.chain(optax.clip_by_global_norm(c.train.grad_clip), optax.adam(lr))
         return pol, optax.adam(c.disc.lr), optax.adam(c.dynamics.lr)
 
     def init(self, key: jax.Array, expert: Transitions) -> TrainState:
