@@ -136,6 +136,8 @@ def env_table(env: str, records: list[dict], meta: dict) -> str:
     what = {"expert": "the scripted IK controller", "random": "uniform random actions"}
     notes = [f"- {r['method']}: {what[r['method']]}, {r['episodes']} episodes ({r['source']})"
              for r in records if "source" in r]
+    notes += [f"- {r['method']}: not rerun, the record of an earlier run kept from {r['kept_from']}"
+              for r in records if "kept_from" in r]
     notes += [f"- FAILED: {r['method']} seed {f['seed']} (exit {f['returncode']}): "
               f"{(f['stderr_tail'] or [''])[-1]}" for r in records for f in r.get("failed", [])]
     return "\n".join(lines + [""] + notes) + "\n"
@@ -193,6 +195,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--runs-dir", default=str(ROOT / "runs" / "table3"))
     p.add_argument("--out", default=str(RESULTS / "table3.json"))
     p.add_argument("--plot-only", action="store_true", help="only rewrite the outputs from --runs-dir's summaries")
+    p.add_argument("--keep", default=None, help="--plot-only: an earlier table3.json whose records fill the (env, "
+                   "method) rows without a finished run in --runs-dir (marked `kept_from`)")
     p.add_argument("--dry-run", action="store_true", help="print the commands and exit")
     p.add_argument("--rollouts", type=int, default=2, help="rollout html of the first N of MAIRL(s,a), BC (0: none)")
     args = p.parse_args(argv[:cut])
@@ -210,7 +214,11 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def records_from_runs(args) -> list[dict]:
-    """The records of --plot-only: every (env, method)'s finished runs' summary.json."""
+    """The records of --plot-only: every (env, method)'s finished runs' summary.json; a row without any, from
+    --keep's file if it has that row (with `kept_from`: that file and its commit)."""
+    old = json.loads(Path(args.keep).read_text()) if args.keep else {"records": [], "commit": ""}
+    kept = {(r["env"], r["method"]): {**r, "kept_from": f"{args.keep} (commit {old['commit'][:10]})"}
+            for r in old["records"] if "algo" in r}
     records = []
     for env in args.envs:
         records += reference_records(env)
@@ -218,6 +226,9 @@ def records_from_runs(args) -> list[dict]:
             found = [(seed, d) for seed in args.seed_list
                      if ((d := t2.run_dir(args.runs_dir, env, a, ri, seed)) / "summary.json").exists()]
             sums = [json.loads((d / "summary.json").read_text()) for _, d in found]
+            if not found and (env, label(a, ri)) in kept:
+                records.append(kept[(env, label(a, ri))])
+                continue
             records.append(aggregate(env, a, ri, sums, [s for s, _ in found], template(env, a, ri, args), []))
     return records
 

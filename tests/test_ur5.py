@@ -180,3 +180,24 @@ def test_table3_plan_and_table(tmp_path):
     meta = {"eval_episodes": 100, "seeds": [0], "commit": "abc", "device": "cpu"}
     table = t3.env_table("ur5_reach", t3.reference_records("ur5_reach") + [rec], meta)
     assert "| MAIRL(s,a) | 50 ± 0 | 75 ± 0 | 52 | 800 | 10 |" in table and "| expert | 100 ± 0 |" in table
+
+
+def test_table3_plot_only_keeps_earlier_rows_only_where_nothing_was_rerun(tmp_path):
+    from experiments import table2_mujoco as t2
+    from experiments import table3_ur5 as t3
+
+    old = {"commit": "0123456789abc", "records": [
+        t3.aggregate("ur5_reach", a, "s,a", [{"return_mean": v, "return_mean_action": v, "wall_s": 1.0,
+                                               "env_steps": 8}], [0], "old cmd", [])
+        for a, v in (("mairl", 0.1), ("gail", 0.2))]}
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    fresh = t2.run_dir(tmp_path / "runs", "ur5_reach", "mairl", "s,a", 0)
+    fresh.mkdir(parents=True)
+    (fresh / "summary.json").write_text(json.dumps({"return_mean": 0.9, "return_mean_action": 0.95, "wall_s": 2.0,
+                                                    "env_steps": 16}))
+    args = t3.parse_args(["--envs", "ur5_reach", "--seeds", "1", "--only", "mairl,gail,airl", "--plot-only",
+                          "--runs-dir", str(tmp_path / "runs"), "--keep", str(tmp_path / "old.json")])
+    rows = {r["method"]: r for r in t3.records_from_runs(args) if "algo" in r}
+    assert rows["MAIRL(s,a)"]["return_mean"]["mean"] == 0.9 and "kept_from" not in rows["MAIRL(s,a)"]
+    assert rows["GAIL(s,a)"]["return_mean"]["mean"] == 0.2 and "0123456789" in rows["GAIL(s,a)"]["kept_from"]
+    assert rows["AIRL(s,a)"]["return_mean"] is None and "kept_from" not in rows["AIRL(s,a)"]
