@@ -10,11 +10,11 @@ export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 BASE="--reward-input s,a --train.eval-episodes 100 --train.max-minutes ${BUDGET:-8}"
 AB="python3 -m experiments.ablate --algo mairl --seeds 0 1 --threads 1"
 $AB --env ur5_reach --base "$BASE" --parallel 10 --first-core 0 --root /tmp/ab/reach --out $OUT/ablate_reach.json \
-  --variant default= --variant gp1="--disc.grad-penalty 1" --variant gp10="--disc.grad-penalty 10" \
-  --variant lr3e-4="--policy.lr 3e-4" --variant no_frame="--policy.mean-frame none" \
+  --variant default= --variant no_frame="--policy.mean-frame none" --variant clip="--policy.action-bound clip" \
+  --variant lr3e-4="--policy.lr 3e-4" --variant lr_decay="--policy.lr-decay linear --train.iterations 600" \
   > $OUT/ablate_reach.txt 2>&1 &
 $AB --env ur5_grasp --base "$BASE" --parallel 6 --first-core 10 --root /tmp/ab/grasp --out $OUT/ablate_grasp.json \
-  --variant default= --variant gp1="--disc.grad-penalty 1" --variant gp10="--disc.grad-penalty 10" \
+  --variant default= --variant lr3e-4="--policy.lr 3e-4" --variant bc_init="--policy.bc-init-steps 5000" \
   > $OUT/ablate_grasp.txt 2>&1 &
 wait
 cd /tmp/ab && find . -name metrics.jsonl -o -name summary.json -o -name '*.log' | tar cf $OUT/ablate_runs.tar -T -
