@@ -1,7 +1,8 @@
 """Table 3 (UR5 reaching and grasping, envs/ur5*.py): every method over seeds, through the CLI.
 
     python -m experiments.table3_ur5 [--envs ur5_reach,ur5_grasp] [--seeds 5] [--only mairl,bc]
-        [--iterations N] [--budget MINUTES] [--eval-episodes 100] [--preset cpu|paper|tiny]
+        [--iterations N] [--budget MINUTES] [--eval-episodes 100] [--preset cpu|paper|tiny] [--reuse]
+        [--keep EARLIER_TABLE3_JSON]
         [--runs-dir runs/table3] [--out docs/results/table3.json] [--plot-only] [--dry-run] [-- EXTRA CLI FLAGS]
 
 Each (env, method, seed) is one `python -m mairl_jax.cli --env ENV --algo A --reward-input R --seed S
@@ -100,7 +101,10 @@ def run_all(args) -> list[dict]:
         for algo, ri in args.methods:
             summaries, seeds, failed = [], [], []
             for *_, seed, rdir, cmd in [j for j in jobs if j[:3] == (env, algo, ri)]:
-                summary, failure, secs = t2.run_one(cmd, rdir)
+                if args.reuse and (rdir / "summary.json").exists():  # a finished run: read back, not rerun
+                    summary, failure, secs = json.loads((rdir / "summary.json").read_text()), None, 0.0
+                else:
+                    summary, failure, secs = t2.run_one(cmd, rdir)
                 print(f"{env} {label(algo, ri)} seed {seed}: " + (
                     f"success {summary['return_mean']:.2f} / mean action {summary['return_mean_action']:.2f}"
                     if failure is None else f"FAILED (exit {failure['returncode']})") + f" ({secs:.0f} s)", flush=True)
@@ -197,6 +201,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--plot-only", action="store_true", help="only rewrite the outputs from --runs-dir's summaries")
     p.add_argument("--keep", default=None, help="--plot-only: an earlier table3.json whose records fill the (env, "
                    "method) rows without a finished run in --runs-dir (marked `kept_from`)")
+    p.add_argument("--reuse", action="store_true", help="read back the runs that have a summary.json instead of "
+                   "rerunning them (add seeds to a table)")
     p.add_argument("--dry-run", action="store_true", help="print the commands and exit")
     p.add_argument("--rollouts", type=int, default=2, help="rollout html of the first N of MAIRL(s,a), BC (0: none)")
     args = p.parse_args(argv[:cut])

@@ -201,3 +201,21 @@ def test_table3_plot_only_keeps_earlier_rows_only_where_nothing_was_rerun(tmp_pa
     assert rows["MAIRL(s,a)"]["return_mean"]["mean"] == 0.9 and "kept_from" not in rows["MAIRL(s,a)"]
     assert rows["GAIL(s,a)"]["return_mean"]["mean"] == 0.2 and "0123456789" in rows["GAIL(s,a)"]["kept_from"]
     assert rows["AIRL(s,a)"]["return_mean"] is None and "kept_from" not in rows["AIRL(s,a)"]
+
+
+def test_table3_reuse_reads_finished_runs_back_instead_of_rerunning(tmp_path, monkeypatch):
+    from experiments import table2_mujoco as t2
+    from experiments import table3_ur5 as t3
+
+    done = t2.run_dir(tmp_path, "ur5_reach", "mairl", "s,a", 0)
+    done.mkdir(parents=True)
+    (done / "summary.json").write_text(json.dumps({"return_mean": 0.9, "return_mean_action": 0.95, "wall_s": 2.0,
+                                                   "env_steps": 16}))
+    ran = []
+    monkeypatch.setattr(t2, "run_one", lambda cmd, rdir: ran.append(rdir) or (None, {"returncode": 1,
+                                                                                     "stderr_tail": []}, 0.0))
+    args = t3.parse_args(["--envs", "ur5_reach", "--seeds", "2", "--only", "mairl", "--reuse", "--runs-dir",
+                          str(tmp_path)])
+    rec = [r for r in t3.run_all(args) if r.get("algo") == "mairl"][0]
+    assert ran == [t2.run_dir(tmp_path, "ur5_reach", "mairl", "s,a", 1)]  # only the missing seed ran
+    assert rec["seeds"] == [0] and rec["return_mean"]["mean"] == 0.9 and rec["failed"][0]["seed"] == 1
