@@ -63,6 +63,9 @@ class DiscConfig:
     ema: float = 0.05
     """Rate of the exponential moving average of D's parameters that defines the REPORTED reward (1 = no averaging).
     The policy always trains against the current D; the average only smooths the equilibrium noise of D."""
+    lr_decay: Literal["none", "linear"] = "none"
+    """MAIRL / MGAIL: `linear` decays D's learning rate linearly to 0 over the D updates of train.iterations (the
+    reward stops moving as the run ends)."""
     recent_iters: int = 1
     """Policy transitions for D come from the newest this-many iterations of the buffer (0 = all of it)."""
     grad_penalty: float = 0.0

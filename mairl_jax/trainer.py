@@ -81,13 +81,12 @@ class Mairl:
 
     def optimizers(self):
         """(policy, disc, dynamics) optax transformations."""
-        c = self.cfg
-        lr = c.policy.lr
-        if c.policy.lr_decay == "linear":  # to 0 at train.iterations: the last policies differ little
-            updates = max(1, (c.train.iterations - c.train.warmup_iters) * c.policy.updates_per_iter)
-            lr = optax.linear_schedule(c.policy.lr, 0.0, updates)
-        pol = optax.chain(optax.clip_by_global_norm(c.train.grad_clip), optax.adam(lr))
-        return pol, optax.adam(c.disc.lr), optax.adam(c.dynamics.lr)
+        c, t = self.cfg, self.cfg.train
+        decay = lambda lr, kind, updates: optax.linear_schedule(lr, 0.0, max(1, updates)) if kind == "linear" else lr
+        pol_lr = decay(c.policy.lr, c.policy.lr_decay, (t.iterations - t.warmup_iters) * c.policy.updates_per_iter)
+        pol = optax.chain(optax.clip_by_global_norm(t.grad_clip), optax.adam(pol_lr))
+        disc = optax.adam(decay(c.disc.lr, c.disc.lr_decay, t.iterations * c.disc.updates_per_iter))
+        return pol, disc, optax.adam(c.dynamics.lr)
 
     def init(self, key: jax.Array, expert: Transitions) -> TrainState:
         """Fresh state from a PRNG key; expert [M] transitions give the normaliser."""
