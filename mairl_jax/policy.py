@@ -53,10 +53,16 @@ class Policy:
         constant in training (see _gaussian); with cfg.action_bound 'auto' the dimensions that are clipped,
         {'action_box': {'clip'}} [da] (expert_at_bound of the expert's actions expert_act [M, da]), also constant."""
         params = self.net.init(key, jnp.zeros((obs_dim,)))
-        if self.discrete or norm is None:
-            if self.cfg.action_bound == "auto" and not self.discrete:
-                params = {**params, "action_box": {"clip": expert_at_bound(None, self.act_dim)}}
+        if self.discrete:
             return params
+        if norm is not None:
+            params = self._expert_marginal(params, norm)
+        if self.cfg.action_bound == "auto":
+            params = {**params, "action_box": {"clip": expert_at_bound(expert_act, self.act_dim)}}
+        return params
+
+    def _expert_marginal(self, params, norm):
+        """params whose head starts at the expert's action marginal (and, framed, hold the frame)."""
         center = jnp.clip(norm.act_mean, -0.9, 0.9)
         framed = self.cfg.mean_frame == "expert"
         mlp = dict(params["params"]["MLP_0"])
@@ -65,11 +71,7 @@ class Policy:
         mu_bias = jnp.zeros_like(center) if framed else center
         mlp[last] = {**mlp[last], "bias": jnp.concatenate([mu_bias, jnp.log(norm.act_std)])}
         params = {**params, "params": {**params["params"], "MLP_0": mlp}}
-        if framed:
-            params = {**params, "mean_frame": {"center": center, "scale": norm.act_std}}
-        if self.cfg.action_bound == "auto":
-            params = {**params, "action_box": {"clip": expert_at_bound(expert_act, self.act_dim)}}
-        return params
+        return {**params, "mean_frame": {"center": center, "scale": norm.act_std}} if framed else params
 
     def noise(self, key: jax.Array, batch_shape: tuple) -> jax.Array:
         """eps [*batch_shape, act_dim]: standard normal (continuous) or standard Gumbel (discrete)."""
