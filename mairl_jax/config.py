@@ -72,6 +72,9 @@ class DiscConfig:
     """Weight of the R1 gradient penalty on expert inputs: ||d f / d (s, a, s')||^2 (0 = off)."""
     input_noise: float = 0.0
     """Std of Gaussian noise added to D's normalised training inputs, expert and policy alike (0 = off)."""
+    max_accuracy: float = 1.0
+    """Skip a D minibatch update while D's accuracy on that minibatch (mean of the expert and policy sides, before
+    the step) is above this, so D cannot run away from the policy (1 = never skip)."""
     gail_reward: Literal["softplus", "logit"] = "softplus"
     """GAIL / MGAIL generator reward: -log(1 - D) = softplus(l) (GAIL's), or the logit l = log D - log(1 - D)."""
 

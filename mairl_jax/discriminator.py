@@ -93,6 +93,11 @@ def bce_loss(expert_logits: jax.Array, policy_logits: jax.Array) -> jax.Array:
     return 0.5 * (jnp.mean(jax.nn.softplus(-expert_logits)) + jnp.mean(jax.nn.softplus(policy_logits)))
 
 
+def below_max_accuracy(metrics: dict, max_accuracy: float) -> jax.Array:
+    """[] bool: D's mean accuracy over its expert and policy minibatches (from disc_metrics) is <= max_accuracy."""
+    return 0.5 * (metrics["disc_acc_expert"] + metrics["disc_acc_policy"]) <= max_accuracy
+
+
 def disc_metrics(loss, l_exp: jax.Array, l_pol: jax.Array) -> dict:
     """D's loss, accuracy on each side and mean logit of each side (logits [B])."""
     return {"disc_loss": loss, "disc_acc_expert": jnp.mean(l_exp > 0), "disc_acc_policy": jnp.mean(l_pol < 0),

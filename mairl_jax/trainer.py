@@ -21,7 +21,8 @@ from mairl_jax import diagnostics
 from mairl_jax import normalizer
 from mairl_jax.config import Config
 from mairl_jax.data import sample as sample_expert
-from mairl_jax.discriminator import AirlDiscriminator, bce_loss, disc_metrics, input_grad_penalty, logit, perturb
+from mairl_jax.discriminator import (AirlDiscriminator, bce_loss, below_max_accuracy, disc_metrics, input_grad_penalty,
+                                    logit, perturb)
 from mairl_jax.dynamics import DynamicsModel
 from mairl_jax.optim import guarded_step
 from mairl_jax.policy import Policy
@@ -159,8 +160,9 @@ class Mairl:
             exp = sample_expert(k_exp, expert, cfg.batch)
             pol, exp = (perturb(kk, b, state.norm, cfg.input_noise) for kk, b in zip(jax.random.split(k_noise), (pol, exp)))
             (_, m), grads = jax.value_and_grad(self.disc_loss_fn(state, pol, exp), has_aux=True)(params)
-            params, opt, _ = guarded_step(tx, params, opt, grads)
-            return (params, opt), {**m, "disc_grad_norm": optax.global_norm(grads)}
+            gate = below_max_accuracy(m, cfg.max_accuracy)
+            params, opt, _ = guarded_step(tx, params, opt, grads, gate)
+            return (params, opt), {**m, "disc_grad_norm": optax.global_norm(grads), "disc_updated": gate.astype(jnp.float32)}
 
         (params, opt), m = jax.lax.scan(one, (state.disc_params, state.disc_opt), jax.random.split(key, cfg.updates_per_iter))
         ema = optax.incremental_update(params, state.disc_ema, cfg.ema)

@@ -104,6 +104,7 @@ FIELDS: dict[str, tuple[Predicate, Any]] = {
     "disc.recent_iters": int_at_least(0),
     "disc.grad_penalty": non_negative(" (0 = off)"),
     "disc.input_noise": non_negative(" (0 = off)"),
+    "disc.max_accuracy": unit_interval(),
     "dynamics.d_model": int_at_least(1),
     "dynamics.heads": int_at_least(1),
     "dynamics.hidden": int_at_least(1),

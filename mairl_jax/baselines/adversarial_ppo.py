@@ -29,7 +29,7 @@ from mairl_jax.baselines.ppo import Ppo, PpoState, ppo_config
 from mairl_jax.baselines.gail_discriminator import GailDiscriminator, gail_loss
 from mairl_jax.config import Config, DiscConfig, env_family
 from mairl_jax.data import sample as sample_expert
-from mairl_jax.discriminator import AirlDiscriminator, generator_reward, perturb
+from mairl_jax.discriminator import AirlDiscriminator, below_max_accuracy, generator_reward, perturb
 from mairl_jax.optim import guarded_step
 from mairl_jax.policy import Policy
 from mairl_jax.trainer import disc_loss as airl_disc_loss
@@ -189,8 +189,9 @@ class AdversarialPpo:
         def one(carry, k):
             params, opt = carry
             (_, m), grads = jax.value_and_grad(self.critic.loss, has_aux=True)(params, pp, norm, rollout, expert, k)
-            params, opt, _ = guarded_step(self.tx, params, opt, grads)
-            return (params, opt), m
+            gate = below_max_accuracy(m, c.max_accuracy)
+            params, opt, _ = guarded_step(self.tx, params, opt, grads, gate)
+            return (params, opt), {**m, "disc_updated": gate.astype(jnp.float32)}
 
         keys = jax.random.split(key, c.updates_per_iter)
         (params, opt), m = jax.lax.scan(one, (state.disc_params, state.disc_opt), keys)
