@@ -46,6 +46,10 @@ class PolicyConfig:
     bc_init_steps: int = 0
     """MAIRL / MGAIL: Adam steps (lr, clip as the policy's) of behavioural cloning on the expert's actions before
     training, so the policy starts from a clone of the expert instead of its action marginal (0 = off, the paper)."""
+    bc_weight: float = 0.0
+    """MAIRL / MGAIL (model / imagined gradients): lambda of a behavioural-cloning term in the policy loss,
+    -J + lambda * T * NLL(expert actions | expert states) on bc_batch expert transitions per update, so lambda
+    weighs an expert action's log-likelihood like one step's reward (0 = off, the paper's pure MAIRL)."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -168,15 +168,19 @@ class Mairl:
         ema = optax.incremental_update(params, state.disc_ema, cfg.ema)
         return state.replace(disc_params=params, disc_opt=opt, disc_ema=ema), jax.tree.map(jnp.mean, m)
 
-    def policy_grad(self, state: TrainState, rollout: Rollout):
-        """Gradient of -J (model / imagined modes) w.r.t. the policy. Returns (grads, metrics)."""
+    def policy_grad(self, state: TrainState, rollout: Rollout, expert_batch: Transitions | None = None):
+        """Gradient of -J (model / imagined modes) w.r.t. the policy, plus policy.bc_weight * T * the BC NLL of
+        expert_batch [B] when given. Returns (grads, metrics)."""
         make_fns = tabular_fns if self.env.spec.discrete else network_fns
         carry0 = self.dynamics.initial_carry(rollout.obs.shape[1:2])
 
         def loss_fn(p):
             fns = make_fns(p, state.dyn_params, state.disc_params, state.norm, self.policy, self.dynamics, self.disc)
             obj, m = model_objective(fns, rollout, state.norm, carry0, self.pathwise)
-            return -obj, m
+            if expert_batch is None:
+                return -obj, m
+            nll, m_bc = cloning.bc_loss(p, self.policy, state.norm, expert_batch)
+            return -obj + self.cfg.policy.bc_weight * rollout.obs.shape[0] * nll, {**m, **m_bc}
 
         (loss, m), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.policy_params)
         return grads, {**m, "policy_loss": loss}
@@ -196,18 +200,24 @@ class Mairl:
                               nonfinite_streak=jnp.where(skipped > 0, state.nonfinite_streak + 1, 0))
         return state, {"grad_norm": optax.global_norm(grads), "policy_updated": (active & finite).astype(jnp.float32)}
 
-    def update_policy(self, state: TrainState, rollout: Rollout):
+    def update_policy(self, state: TrainState, rollout: Rollout, expert: Transitions):
         """cfg.policy.updates_per_iter pathwise updates (model / imagined modes), each on its own share of the
-        rollout's envs [T, N / U]. Returns (state, metrics averaged over the updates)."""
-        u = self.cfg.policy.updates_per_iter
+        rollout's envs [T, N / U] (and, with policy.bc_weight, its own bc_batch expert transitions).
+        Returns (state, metrics averaged over the updates)."""
+        pc = self.cfg.policy
+        u = pc.updates_per_iter
         shares = jax.tree.map(lambda x: jnp.swapaxes(x.reshape(x.shape[0], u, -1, *x.shape[2:]), 0, 1), rollout)
+        # a key of its own (folded in, not split off) so that runs without the BC term keep their random streams
+        bc_keys = jax.random.split(jax.random.fold_in(state.key, 0xBC), u)
 
-        def one(state, share):
-            grads, m_pol = self.policy_grad(state, share)
+        def one(state, xs):
+            share, k = xs
+            batch = sample_expert(k, expert, pc.bc_batch) if pc.bc_weight > 0 else None
+            grads, m_pol = self.policy_grad(state, share, batch)
             state, m_apply = self.apply_policy_grad(state, grads)
             return state, {**m_pol, **m_apply}
 
-        state, m = jax.lax.scan(one, state, shares)
+        state, m = jax.lax.scan(one, state, (shares, bc_keys))
         return state, jax.tree.map(jnp.mean, m)
 
     def diagnostics(self, state: TrainState, rollout: Rollout) -> dict:
@@ -241,7 +251,7 @@ class Mairl:
             state, m_apply = self.apply_policy_grad(state, grads)
             m_pol = {**m_pol, **m_apply}
         else:
-            state, m_pol = self.update_policy(state, rollout)
+            state, m_pol = self.update_policy(state, rollout, expert)
         state = state.replace(iteration=state.iteration + 1)
         metrics = {**m_dyn, **m_disc, **m_pol, **m_diag, "true_reward": jnp.mean(rollout.reward),
                    "nonfinite": state.nonfinite, "nonfinite_streak": state.nonfinite_streak}

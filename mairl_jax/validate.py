@@ -89,6 +89,7 @@ FIELDS: dict[str, tuple[Predicate, Any]] = {
     "policy.updates_per_iter": int_at_least(1),
     "policy.depth": int_at_least(0),
     "policy.bc_init_steps": int_at_least(0),
+    "policy.bc_weight": non_negative(" (0 = off)"),
     "policy.lr": positive(),
     "policy.init_log_std": finite(),
     "policy.min_log_std": finite(),
@@ -191,8 +192,15 @@ def _heads_rule(cfg: Config) -> Optional[str]:
     return None
 
 
+def _bc_weight_rule(cfg: Config) -> Optional[str]:
+    if cfg.policy.bc_weight > 0 and (cfg.algo not in ("mairl", "mgail") or cfg.train.gradient == "sim"):
+        return (f"--policy.bc-weight {cfg.policy.bc_weight}: only for --algo mairl / mgail with --train.gradient "
+                f"model or imagined (got {cfg.algo}, {cfg.train.gradient})")
+    return None
+
+
 CROSS_RULES: list[Callable[[Config], Optional[str]]] = [
-    _schedule_rule, _buffer_rule, _policy_shares_rule, _log_std_rule, _heads_rule, _reward_map_rule,
+    _schedule_rule, _buffer_rule, _policy_shares_rule, _log_std_rule, _heads_rule, _reward_map_rule, _bc_weight_rule,
 ]
 
 
