@@ -35,7 +35,10 @@ from experiments import table2_mujoco as t2
 from experiments.table1_gridworld import RESULTS, ROOT, device, git_commit
 
 ENVS = ("ur5_reach", "ur5_grasp")
-METHODS = (("mairl", "s,a"), ("bc", "s"), ("mgail", "s,a"), ("gail", "s,a"), ("airl", "s,a"))
+METHODS = (("mairl", "s,a"), ("mairl_bc", "s,a"), ("bc", "s"), ("mgail", "s,a"), ("gail", "s,a"), ("airl", "s,a"))
+# Methods that are an algorithm with fixed flags: key -> (--algo, flags). Not in the paper: MAIRL with a BC term
+# in its policy loss (policy.bc_weight), a row of its own so that MAIRL(s,a) stays the paper's pure algorithm.
+VARIANTS = {"mairl_bc": ("mairl", ["--policy.bc-weight", "1"])}
 # The paper's Table III (real UR5, 100 test runs): success % of reaching / grasping.
 PAPER = {"expert": (100, 100), "MGAIL(s,a)": (45, 14), "GAIL(s,a)": (35, 13), "AIRL(s,a)": (36, 10),
          "MAIRL(s,a)": (52, 21)}
@@ -44,14 +47,19 @@ NAMES = {"mairl": "MAIRL", "mgail": "MGAIL", "gail": "GAIL", "airl": "AIRL", "bc
 
 
 def label(algo: str, reward_input: str) -> str:
-    """The paper's name of a method: MAIRL(s,a), ..., BC (no reward input)."""
-    return "BC" if algo == "bc" else f"{NAMES[algo]}({reward_input})"
+    """The paper's name of a method: MAIRL(s,a), ..., BC (no reward input); MAIRL(s,a)+BC for mairl_bc."""
+    if algo == "bc":
+        return "BC"
+    base = algo.split("_")[0]
+    return f"{NAMES[base]}({reward_input})" + ("+" + algo.split("_", 1)[1].upper() if "_" in algo else "")
 
 
 def command(env: str, algo: str, ri: str, seed, rdir, args) -> list[str]:
-    """The CLI command of one run."""
-    cmd = [sys.executable, "-m", "mairl_jax.cli", "--env", env, "--algo", algo, "--reward-input", ri,
-           "--seed", str(seed), "--run-dir", str(rdir), "--force-new", "--train.eval-episodes", str(args.eval_episodes)]
+    """The CLI command of one run (algo: a METHODS key; VARIANTS map it to --algo and flags)."""
+    cli_algo, flags = VARIANTS.get(algo, (algo, []))
+    cmd = [sys.executable, "-m", "mairl_jax.cli", "--env", env, "--algo", cli_algo, "--reward-input", ri,
+           "--seed", str(seed), "--run-dir", str(rdir), "--force-new", "--train.eval-episodes", str(args.eval_episodes),
+           *flags]
     if args.preset:
         cmd += ["--preset", args.preset]
     if args.iterations is not None:
@@ -177,7 +185,8 @@ def write_outputs(records: list[dict], args) -> str:
     out.write_text(json.dumps({**meta, "records": records}, indent=2) + "\n")
     for env in args.envs:
         learning_curves(env, args, out.with_name(f"table3_curves_{env}.png"))
-        for a, ri in [m for m in (("mairl", "s,a"), ("bc", "s")) if m in args.methods][: args.rollouts]:
+        for a, ri in [m for m in (("mairl", "s,a"), ("mairl_bc", "s,a"), ("bc", "s")) if m in args.methods][
+                : args.rollouts]:
             print(ur5_rollouts.write(t2.run_dir(args.runs_dir, env, a, ri, args.seed_list[0]), out.parent, env, a))
     table = "\n".join(env_table(env, [r for r in records if r["env"] == env], meta) for env in args.envs)
     out.with_suffix(".md").write_text(table)
@@ -204,7 +213,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--reuse", action="store_true", help="read back the runs that have a summary.json instead of "
                    "rerunning them (add seeds to a table)")
     p.add_argument("--dry-run", action="store_true", help="print the commands and exit")
-    p.add_argument("--rollouts", type=int, default=2, help="rollout html of the first N of MAIRL(s,a), BC (0: none)")
+    p.add_argument("--rollouts", type=int, default=3, help="rollout html of the first N of MAIRL(s,a), "
+                   "MAIRL(s,a)+BC, BC (0: none)")
     args = p.parse_args(argv[:cut])
     args.extra = argv[cut + 1:]
     args.envs = [e for e in args.envs.split(",") if e]
