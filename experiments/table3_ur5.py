@@ -38,7 +38,7 @@ ENVS = ("ur5_reach", "ur5_grasp")
 METHODS = (("mairl", "s,a"), ("mairl_bc", "s,a"), ("bc", "s"), ("mgail", "s,a"), ("gail", "s,a"), ("airl", "s,a"))
 # Methods that are an algorithm with fixed flags: key -> (--algo, flags). Not in the paper: MAIRL with a BC term
 # in its policy loss (policy.bc_weight), a row of its own so that MAIRL(s,a) stays the paper's pure algorithm.
-VARIANTS = {"mairl_bc": ("mairl", ["--policy.bc-weight", "1"])}
+VARIANTS = {"mairl_bc": ("mairl", ["--policy.bc-weight", "10"])}  # lambda from {1, 10} on ur5_reach seed 0
 # The paper's Table III (real UR5, 100 test runs): success % of reaching / grasping.
 PAPER = {"expert": (100, 100), "MGAIL(s,a)": (45, 14), "GAIL(s,a)": (35, 13), "AIRL(s,a)": (36, 10),
          "MAIRL(s,a)": (52, 21)}
