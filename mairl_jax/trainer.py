@@ -162,7 +162,8 @@ class Mairl:
             (_, m), grads = jax.value_and_grad(self.disc_loss_fn(state, pol, exp), has_aux=True)(params)
             gate = below_max_accuracy(m, cfg.max_accuracy)
             params, opt, _ = guarded_step(tx, params, opt, grads, gate)
-            return (params, opt), {**m, "disc_grad_norm": optax.global_norm(grads), "disc_updated": gate.astype(jnp.float32)}
+            return (params, opt), {**m, "disc_grad_norm": optax.global_norm(grads),
+                                   "disc_updated": gate.astype(jnp.float32)}
 
         (params, opt), m = jax.lax.scan(one, (state.disc_params, state.disc_opt), jax.random.split(key, cfg.updates_per_iter))
         ema = optax.incremental_update(params, state.disc_ema, cfg.ema)
