@@ -140,7 +140,8 @@ def env_table(env: str, records: list[dict], meta: dict) -> str:
         paper = PAPER.get(r["method"])
         steps = r.get("env_steps")
         name = r["method"] + (f" ({len(r['seeds'])}/{len(r['seeds']) + len(r['failed'])} seeds)"
-                              if r.get("failed") else "")
+                              if r.get("failed") else f" ({len(r['seeds'])} of {len(meta['seeds'])} seeds)"
+                              if "seeds" in r and len(r["seeds"]) != len(meta["seeds"]) else "")
         steps = "-" if not steps else f"{steps['mean']:.0f}"
         wall = "-" if not r.get("wall_s") else f"{r['wall_s']['mean']:.0f}"
         lines.append(f"| {name} | {_pct(r['return_mean'])} | {_pct(r['return_mean_action'])} | "

@@ -184,6 +184,8 @@ def test_table3_plan_and_table(tmp_path):
     meta = {"eval_episodes": 100, "seeds": [0], "commit": "abc", "device": "cpu"}
     table = t3.env_table("ur5_reach", t3.reference_records("ur5_reach") + [rec], meta)
     assert "| MAIRL(s,a) | 50 ± 0 | 75 ± 0 | 52 | 800 | 10 |" in table and "| expert | 100 ± 0 |" in table
+    fewer = t3.env_table("ur5_reach", [rec], {**meta, "seeds": [0, 1]})  # a row with fewer seeds than the table's
+    assert "| MAIRL(s,a) (1 of 2 seeds) | 50 ± 0 |" in fewer
 
 
 def test_table3_plot_only_keeps_earlier_rows_only_where_nothing_was_rerun(tmp_path):
