@@ -149,6 +149,8 @@ def env_table(env: str, records: list[dict], meta: dict) -> str:
     what = {"expert": "the scripted IK controller", "random": "uniform random actions"}
     notes = [f"- {r['method']}: {what[r['method']]}, {r['episodes']} episodes ({r['source']})"
              for r in records if "source" in r]
+    notes += [f"- {r['method']}: not in the paper: --algo {VARIANTS[r['algo']][0]} {' '.join(VARIANTS[r['algo']][1])} "
+              "(docs/RESULTS.md, UR5)" for r in records if r.get("algo") in VARIANTS]
     notes += [f"- {r['method']}: not rerun, the record of an earlier run kept from {r['kept_from']}"
               for r in records if "kept_from" in r]
     notes += [f"- FAILED: {r['method']} seed {f['seed']} (exit {f['returncode']}): "
