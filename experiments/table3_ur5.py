@@ -33,6 +33,7 @@ import numpy as np
 
 from experiments import table2_mujoco as t2
 from experiments.table1_gridworld import RESULTS, ROOT, device, git_commit
+from mairl_jax import data
 
 ENVS = ("ur5_reach", "ur5_grasp")
 METHODS = (("mairl", "s,a"), ("mairl_bc", "s,a"), ("bc", "s"), ("mgail", "s,a"), ("gail", "s,a"), ("airl", "s,a"))
@@ -97,7 +98,8 @@ def aggregate(env: str, algo: str, ri: str, summaries: list[dict], seeds: list, 
     """One record: mean/std over the finished seeds of STATS, per-seed values, failures, the command."""
     return {"env": env, "method": label(algo, ri), "algo": algo, "reward_input": ri, "seeds": list(seeds),
             **{k: t2._stat(summaries, k) for k in STATS},
-            "per_seed": {k: [s.get(k) for s in summaries] for k in (*STATS, "iterations", "state_digest")},
+            "per_seed": {k: [s.get(k) for s in summaries] for k in (*STATS, "iterations", "state_digest",
+                                                                   "demos_digest")},
             "failed": list(failed), "command": cmd}
 
 
@@ -109,7 +111,7 @@ def run_all(args) -> list[dict]:
         for algo, ri in args.methods:
             summaries, seeds, failed = [], [], []
             for *_, seed, rdir, cmd in [j for j in jobs if j[:3] == (env, algo, ri)]:
-                if args.reuse and (rdir / "summary.json").exists():  # a finished run: read back, not rerun
+                if args.reuse and finished_on_shipped_demos(env, rdir):  # read back, not rerun
                     summary, failure, secs = json.loads((rdir / "summary.json").read_text()), None, 0.0
                 else:
                     summary, failure, secs = t2.run_one(cmd, rdir)
@@ -127,6 +129,27 @@ def run_all(args) -> list[dict]:
 
 def _pct(stat) -> str:
     return "n/a" if stat is None else f"{100 * stat['mean']:.0f} ± {100 * stat['std']:.0f}"
+
+
+def shipped_demos_digest(env: str) -> str:
+    """data.digest of the env's shipped demonstrations (experiments/experts/ENV.npz)."""
+    return data.digest(data.load(t2.EXPERTS / f"{env}.npz"))
+
+
+def demos_provenance(env: str, record: dict) -> tuple[int, int]:
+    """(runs trained on other demonstrations than the shipped ones, runs whose summary names none: made before
+    summaries recorded demos_digest) of a method row; (0, 0) for the reference rows."""
+    if "algo" not in record:
+        return 0, 0
+    digests = record.get("per_seed", {}).get("demos_digest") or [None] * max(1, len(record.get("seeds", [])))
+    shipped = shipped_demos_digest(env)
+    return sum(d is not None and d != shipped for d in digests), sum(d is None for d in digests)
+
+
+def finished_on_shipped_demos(env: str, rdir: Path) -> bool:
+    """--reuse's test: rdir has a summary.json that names the env's shipped demonstrations."""
+    path = rdir / "summary.json"
+    return path.exists() and json.loads(path.read_text()).get("demos_digest") == shipped_demos_digest(env)
 
 
 def env_table(env: str, records: list[dict], meta: dict) -> str:
@@ -153,6 +176,11 @@ def env_table(env: str, records: list[dict], meta: dict) -> str:
               "(docs/RESULTS.md, UR5)" for r in records if r.get("algo") in VARIANTS]
     notes += [f"- {r['method']}: not rerun, the record of an earlier run kept from {r['kept_from']}"
               for r in records if "kept_from" in r]
+    provenance = [(r["method"], *demos_provenance(env, r)) for r in records]
+    notes += [f"- {m}: {n} of its runs trained on other demonstrations than the shipped ones" for m, n, _ in provenance
+              if n]
+    notes += [f"- {m}: {n} of its runs predate summaries naming their demonstrations (demos_digest)"
+              for m, _, n in provenance if n]
     notes += [f"- FAILED: {r['method']} seed {f['seed']} (exit {f['returncode']}): "
               f"{(f['stderr_tail'] or [''])[-1]}" for r in records for f in r.get("failed", [])]
     return "\n".join(lines + [""] + notes) + "\n"
@@ -213,8 +241,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--plot-only", action="store_true", help="only rewrite the outputs from --runs-dir's summaries")
     p.add_argument("--keep", default=None, help="--plot-only: an earlier table3.json whose records fill the (env, "
                    "method) rows without a finished run in --runs-dir (marked `kept_from`)")
-    p.add_argument("--reuse", action="store_true", help="read back the runs that have a summary.json instead of "
-                   "rerunning them (add seeds to a table)")
+    p.add_argument("--reuse", action="store_true", help="read back the runs whose summary.json names the "
+                   "shipped demonstrations (demos_digest) instead of rerunning them (add seeds to a table)")
     p.add_argument("--dry-run", action="store_true", help="print the commands and exit")
     p.add_argument("--rollouts", type=int, default=3, help="rollout html of the first N of MAIRL(s,a), "
                    "MAIRL(s,a)+BC, BC (0: none)")

@@ -8,8 +8,11 @@ at step ~43 of 100, so the demonstrations cover the motion and not only the arm 
 null-space pull toward the start posture, divided by the env's 0.3 rad action scale and scaled down as a whole
 vector if any component exceeds 1; wrist_3 (which cannot move the fingertip) turns with the base.
 Grasp expert (ur5_grasp): the same IK toward a waypoint chosen from the observation: above the object (HOVER m
-over its top, lower as it aligns) -> onto its top, suction on (+0.5) once within SUCTION_ON m -> straight up to
-LIFT_Z once attached.
+over its top, lower as it aligns) -> onto its top, suction on (+0.5) once within SUCTION_ON m of the top -> straight up to
+LIFT_Z once attached. Suction goes on during the final approach (within SUCTION_ON of the top, from about the
+hover point on), not only at the touch: harmless to the expert (it attaches only on touching), and it gives the
+suction command a region of states to be learnt from instead of the one step before contact, where a learnt
+policy's mean command never switched (Table III, docs/RESULTS.md).
 
 Writes experiments/experts/ENV.npz (the project's demonstration format, mairl_jax/data.py; recorded through the
 MJX env, the env MAIRL trains on by default on a GPU) and ENV_meta.json: the demos' success rate, the expert's
@@ -35,7 +38,7 @@ EXPERTS = Path(__file__).resolve().parent / "experts"
 STEP_CAP = 0.012  # m: the largest fingertip error one IK step aims to remove (a slow, steady approach)
 HOVER = 0.06  # m above the object's top
 DESCENT = 3.0  # waypoint height over the top per m of horizontal error (capped at HOVER)
-SUCTION_ON = 0.03  # m from the object's top: suction on
+SUCTION_ON = 0.08  # m from the object's top: suction on (the final approach, from ~HOVER on)
 LIFT_Z = 0.2  # m: fingertip height the expert lifts the object to
 WRIST_GAIN = 0.7  # fraction of wrist_3's heading error removed per step
 

@@ -150,6 +150,14 @@ def summary(demos: Demonstrations) -> dict:
     }
 
 
+def digest(demos: Demonstrations) -> str:
+    """16 hex digits of a content hash of the episodes (obs, act, rew, ep_len, terminated): written into every
+    run's summary.json, so results trained on different demonstrations of one env can be told apart."""
+    from mairl_jax.digest import state_digest
+
+    return state_digest((demos.obs, demos.act, demos.rew, demos.ep_len, demos.terminated))[:16]
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # Flat transitions for the discriminator.
 

@@ -30,7 +30,7 @@ import numpy as np
 
 from mairl_jax.checkpoint import CheckpointStore
 from mairl_jax.digest import state_digest
-from mairl_jax import evaluate, plots
+from mairl_jax import data, evaluate, plots
 from mairl_jax.config import Config
 from mairl_jax.inputs import reference_returns
 from mairl_jax.logging import JsonlSink, Progress
@@ -299,7 +299,7 @@ def finalize(cfg: Config, env, demos, state, harness: Harness, rows: list, key_e
         "return_mean_action": float(ret[True].mean()),
         "expert_return": expert_ret, "random_return": random_ret,
         "normalized_return": norm(ret[False].mean()), "normalized_return_mean_action": norm(ret[True].mean()),
-        "state_digest": state_digest(state),
+        "state_digest": state_digest(state), "demos_digest": data.digest(demos),
     }
     if harness.extra_summary is not None:
         summary.update(harness.extra_summary(state))

@@ -1,6 +1,8 @@
 """Tests of mairl_jax.data: the demo file format, its validation, transitions, sampling and the inspect CLI."""
 from __future__ import annotations
 
+import dataclasses
+
 import json
 import os
 import pathlib
@@ -58,6 +60,14 @@ def test_save_load_round_trip(tmp_path, demos):
         np.testing.assert_array_equal(getattr(loaded, field), getattr(demos, field))
     assert (loaded.obs.dtype, loaded.act.dtype, loaded.rew.dtype) == (np.float32,) * 3
     assert loaded.ep_len.dtype == np.int64 and loaded.terminated.dtype == bool
+
+
+def test_digest_names_the_episodes_not_the_file(tmp_path, demos):
+    data.save(tmp_path / "a.npz", demos)
+    assert data.digest(data.load(tmp_path / "a.npz")) == data.digest(demos)
+    changed = dataclasses.replace(demos, act=demos.act.copy())
+    changed.act[-1, 0] += 1e-3
+    assert data.digest(changed) != data.digest(demos) and len(data.digest(demos)) == 16
 
 
 def test_save_casts_float64_to_float32(tmp_path, demos):

@@ -158,6 +158,7 @@ def test_tiny_mairl_run_through_the_cli(name, run_cli, tmp_path):
     # the reference returns are the meta's success rates; the tiny policy's return is a success rate in [0, 1]
     assert s["expert_return"] == meta["expert_return"]["mean"] and s["random_return"] == meta["random_return"]["mean"]
     assert s["env_steps"] == 4 * 4 * 8 and s["nonfinite_updates"] == 0
+    assert s["demos_digest"] == data.digest(data.load(EXPERTS / f"{name}.npz"))
     assert 0.0 <= s["return_mean"] <= 1.0 and 0.0 <= s["return_mean_action"] <= 1.0
     rows = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     # normalised inputs keep D and F sane (a constant demo dimension once gave disc_loss 5e4, model_err 3e5)
@@ -213,15 +214,34 @@ def test_table3_reuse_reads_finished_runs_back_instead_of_rerunning(tmp_path, mo
     from experiments import table2_mujoco as t2
     from experiments import table3_ur5 as t3
 
-    done = t2.run_dir(tmp_path, "ur5_reach", "mairl", "s,a", 0)
-    done.mkdir(parents=True)
-    (done / "summary.json").write_text(json.dumps({"return_mean": 0.9, "return_mean_action": 0.95, "wall_s": 2.0,
-                                                   "env_steps": 16}))
+    finished = {"return_mean": 0.9, "return_mean_action": 0.95, "wall_s": 2.0, "env_steps": 16,
+                "demos_digest": t3.shipped_demos_digest("ur5_reach")}
+    for seed, summary in ((0, finished), (1, {**finished, "demos_digest": "other"}), (2, {**finished, "demos_digest": None})):
+        done = t2.run_dir(tmp_path, "ur5_reach", "mairl", "s,a", seed)
+        done.mkdir(parents=True)
+        (done / "summary.json").write_text(json.dumps(summary))
     ran = []
     monkeypatch.setattr(t2, "run_one", lambda cmd, rdir: ran.append(rdir) or (None, {"returncode": 1,
                                                                                      "stderr_tail": []}, 0.0))
-    args = t3.parse_args(["--envs", "ur5_reach", "--seeds", "2", "--only", "mairl", "--reuse", "--runs-dir",
+    args = t3.parse_args(["--envs", "ur5_reach", "--seeds", "4", "--only", "mairl", "--reuse", "--runs-dir",
                           str(tmp_path)])
     rec = [r for r in t3.run_all(args) if r.get("algo") == "mairl"][0]
-    assert ran == [t2.run_dir(tmp_path, "ur5_reach", "mairl", "s,a", 1)]  # only the missing seed ran
-    assert rec["seeds"] == [0] and rec["return_mean"]["mean"] == 0.9 and rec["failed"][0]["seed"] == 1
+    # seed 0 is read back; 1 (other demos), 2 (demos not named) and 3 (missing) are rerun
+    assert ran == [t2.run_dir(tmp_path, "ur5_reach", "mairl", "s,a", s) for s in (1, 2, 3)]
+    assert rec["seeds"] == [0] and rec["return_mean"]["mean"] == 0.9 and [f["seed"] for f in rec["failed"]] == [1, 2, 3]
+
+
+def test_table3_notes_rows_not_trained_on_the_shipped_demos():
+    from experiments import table3_ur5 as t3
+
+    base = {"return_mean": 0.5, "return_mean_action": 0.5, "wall_s": 1.0, "env_steps": 8}
+    shipped = t3.shipped_demos_digest("ur5_grasp")
+    rec = t3.aggregate("ur5_grasp", "bc", "s", [{**base, "demos_digest": d} for d in (shipped, "0" * 16, None)],
+                       [0, 1, 2], "cmd", [])
+    assert t3.demos_provenance("ur5_grasp", rec) == (1, 1)
+    table = t3.env_table("ur5_grasp", [rec], {"eval_episodes": 100, "seeds": [0, 1, 2], "commit": "abc",
+                                               "device": "cpu"})
+    assert "- BC: 1 of its runs trained on other demonstrations" in table and "- BC: 1 of its runs predate" in table
+    clean = t3.aggregate("ur5_grasp", "bc", "s", [{**base, "demos_digest": shipped}], [0], "cmd", [])
+    assert t3.demos_provenance("ur5_grasp", clean) == (0, 0) and "demonstrations" not in t3.env_table(
+        "ur5_grasp", [clean], {"eval_episodes": 100, "seeds": [0], "commit": "abc", "device": "cpu"})
