@@ -264,7 +264,8 @@ def records_from_runs(args) -> list[dict]:
     """The records of --plot-only: every (env, method)'s finished runs' summary.json; a row without any, from
     --keep's file if it has that row (with `kept_from`: that file and its commit)."""
     old = json.loads(Path(args.keep).read_text()) if args.keep else {"records": [], "commit": ""}
-    kept = {(r["env"], r["method"]): {**r, "kept_from": f"{args.keep} (commit {old['commit'][:10]})"}
+    # a row --keep's file itself kept names the file and commit it first came from
+    kept = {(r["env"], r["method"]): {**r, "kept_from": r.get("kept_from") or f"{args.keep} (commit {old['commit'][:10]})"}
             for r in old["records"] if "algo" in r}
     records = []
     for env in args.envs:

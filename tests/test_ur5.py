@@ -196,18 +196,20 @@ def test_table3_plot_only_keeps_earlier_rows_only_where_nothing_was_rerun(tmp_pa
     old = {"commit": "0123456789abc", "records": [
         t3.aggregate("ur5_reach", a, "s,a", [{"return_mean": v, "return_mean_action": v, "wall_s": 1.0,
                                                "env_steps": 8}], [0], "old cmd", [])
-        for a, v in (("mairl", 0.1), ("gail", 0.2))]}
+        for a, v in (("mairl", 0.1), ("gail", 0.2), ("mgail", 0.3))]}
+    old["records"][-1]["kept_from"] = "first.json (commit fedcba9876)"  # kept once already: its origin stays
     (tmp_path / "old.json").write_text(json.dumps(old))
     fresh = t2.run_dir(tmp_path / "runs", "ur5_reach", "mairl", "s,a", 0)
     fresh.mkdir(parents=True)
     (fresh / "summary.json").write_text(json.dumps({"return_mean": 0.9, "return_mean_action": 0.95, "wall_s": 2.0,
                                                     "env_steps": 16}))
-    args = t3.parse_args(["--envs", "ur5_reach", "--seeds", "1", "--only", "mairl,gail,airl", "--plot-only",
+    args = t3.parse_args(["--envs", "ur5_reach", "--seeds", "1", "--only", "mairl,gail,airl,mgail", "--plot-only",
                           "--runs-dir", str(tmp_path / "runs"), "--keep", str(tmp_path / "old.json")])
     rows = {r["method"]: r for r in t3.records_from_runs(args) if "algo" in r}
     assert rows["MAIRL(s,a)"]["return_mean"]["mean"] == 0.9 and "kept_from" not in rows["MAIRL(s,a)"]
     assert rows["GAIL(s,a)"]["return_mean"]["mean"] == 0.2 and "0123456789" in rows["GAIL(s,a)"]["kept_from"]
     assert rows["AIRL(s,a)"]["return_mean"] is None and "kept_from" not in rows["AIRL(s,a)"]
+    assert rows["MGAIL(s,a)"]["kept_from"] == "first.json (commit fedcba9876)"
 
 
 def test_table3_reuse_reads_finished_runs_back_instead_of_rerunning(tmp_path, monkeypatch):
