@@ -24,6 +24,7 @@ first successful and the first failed of 64 test episodes; missing where that po
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import shlex
 import sys
@@ -131,6 +132,7 @@ def _pct(stat) -> str:
     return "n/a" if stat is None else f"{100 * stat['mean']:.0f} ± {100 * stat['std']:.0f}"
 
 
+@functools.lru_cache(maxsize=None)  # asked once per row and per reused run: hash each file once
 def shipped_demos_digest(env: str) -> str:
     """data.digest of the env's shipped demonstrations (experiments/experts/ENV.npz)."""
     return data.digest(data.load(t2.EXPERTS / f"{env}.npz"))

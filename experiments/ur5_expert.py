@@ -8,11 +8,10 @@ at step ~43 of 100, so the demonstrations cover the motion and not only the arm 
 null-space pull toward the start posture, divided by the env's 0.3 rad action scale and scaled down as a whole
 vector if any component exceeds 1; wrist_3 (which cannot move the fingertip) turns with the base.
 Grasp expert (ur5_grasp): the same IK toward a waypoint chosen from the observation: above the object (HOVER m
-over its top, lower as it aligns) -> onto its top, suction on (+0.5) once within SUCTION_ON m of the top -> straight up to
-LIFT_Z once attached. Suction goes on during the final approach (within SUCTION_ON of the top, from about the
-hover point on), not only at the touch: harmless to the expert (it attaches only on touching), and it gives the
-suction command a region of states to be learnt from instead of the one step before contact, where a learnt
-policy's mean command never switched (Table III, docs/RESULTS.md).
+over its top, lower as it aligns) -> onto its top -> straight up to LIFT_Z once attached. Suction (+0.5) goes on
+within SUCTION_ON of the top, i.e. during the final approach rather than at the touch: harmless to the expert (it
+attaches only on touching), and it gives the suction command a region of states to be learnt from instead of the
+one step before contact, where a learnt policy's mean command never switched (Table III, docs/RESULTS.md).
 
 Writes experiments/experts/ENV.npz (the project's demonstration format, mairl_jax/data.py; recorded through the
 MJX env, the env MAIRL trains on by default on a GPU) and ENV_meta.json: the demos' success rate, the expert's
