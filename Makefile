@@ -12,6 +12,7 @@ REWARD ?= s,a
 SEEDS ?= 5
 RUN_DIR ?= runs/$(ENV)-$(ALGO)-s$(SEED)
 ARGS ?=
+FAST_XLA := --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true
 
 .PHONY: venv train test expert sweep results clean
 
@@ -28,8 +29,9 @@ train: venv
 
 test: venv
 	# pytest exit 5 (nothing collected) is a failure here, as is any other non-zero code. Two workers: most tests
-	# are single-threaded XLA compiles; the wall-clock budget tests run alone afterwards, on an otherwise idle machine.
-	JAX_PLATFORMS=cpu $(BIN)/python -m pytest -n 2 --dist loadfile -m "not wall_clock" tests $(ARGS)
+	# are single-threaded XLA compiles, which XLA's cheapest CPU optimisation level makes ~30% cheaper (their run
+	# time is tiny); the wall-clock budget tests run alone afterwards, fully optimised, on an otherwise idle machine.
+	JAX_PLATFORMS=cpu XLA_FLAGS="$(FAST_XLA) $$XLA_FLAGS" $(BIN)/python -m pytest -n 2 --dist loadfile -m "not wall_clock" tests $(ARGS)
 	JAX_PLATFORMS=cpu $(BIN)/python -m pytest -m wall_clock tests $(ARGS)
 
 # brax PPO on MJX with a GPU; on a CPU-only machine PPO on native MuJoCo (same model), recorded through MJX.

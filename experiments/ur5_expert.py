@@ -8,7 +8,8 @@ at step ~43 of 100, so the demonstrations cover the motion and not only the arm 
 null-space pull toward the start posture, divided by the env's 0.3 rad action scale and scaled down as a whole
 vector if any component exceeds 1; wrist_3 (which cannot move the fingertip) turns with the base.
 Grasp expert (ur5_grasp): the same IK toward a waypoint chosen from the observation: above the object (HOVER m
-over its top, lower as it aligns) -> onto its top -> straight up to LIFT_Z once attached. Suction (+0.5) goes on
+over its top, lower as it aligns: height = DESCENT x horizontal error) -> onto its top, the last APPROACH m in
+steps of at most APPROACH_CAP -> straight up to LIFT_Z once attached. Suction (+0.5) goes on
 within SUCTION_ON of the top, i.e. during the final approach rather than at the touch: harmless to the expert (it
 attaches only on touching), and it gives the suction command a region of states to be learnt from instead of the
 one step before contact, where a learnt policy's mean command never switched (Table III, docs/RESULTS.md).
@@ -35,17 +36,20 @@ from envs import ur5_kinematics as kin
 
 EXPERTS = Path(__file__).resolve().parent / "experts"
 STEP_CAP = 0.012  # m: the largest fingertip error one IK step aims to remove (a slow, steady approach)
+APPROACH = 0.06  # m from the object's top (before attaching): the final approach, where the 2-cm touch needs precision
+APPROACH_CAP = 0.006  # m: the step cap there: twice the demonstration steps where precision matters
 HOVER = 0.06  # m above the object's top
-DESCENT = 3.0  # waypoint height over the top per m of horizontal error (capped at HOVER)
+DESCENT = 1.0  # waypoint height over the top per m of horizontal error (capped at HOVER): a 45-degree final
+# approach, so that an imitator's small horizontal error still ends in a touch (3.0 made it hover, RESULTS.md)
 SUCTION_ON = 0.08  # m from the object's top: suction on (the final approach, from ~HOVER on)
 LIFT_Z = 0.2  # m: fingertip height the expert lifts the object to
 WRIST_GAIN = 0.7  # fraction of wrist_3's heading error removed per step
 
 
-def joint_action(q: jax.Array, goal: jax.Array) -> jax.Array:
-    """Action [6] in [-1, 1] moving the fingertip of q [6] toward goal [3] (one capped IK step)."""
+def joint_action(q: jax.Array, goal: jax.Array, cap: float | jax.Array = STEP_CAP) -> jax.Array:
+    """Action [6] in [-1, 1] moving the fingertip of q [6] toward goal [3] (one IK step capped at cap m)."""
     err = goal - kin.fingertip_pos(q)
-    scale = jnp.minimum(1.0, STEP_CAP / jnp.maximum(jnp.linalg.norm(err), 1e-6))
+    scale = jnp.minimum(1.0, cap / jnp.maximum(jnp.linalg.norm(err), 1e-6))
     a = kin.ik_step(q, kin.fingertip_pos(q) + scale * err, jnp.asarray(ur5.Q_START)) / ur5.MAX_DELTA
     # wrist_3 does not move the fingertip (it spins the cup about its axis): the expert turns it with the base,
     # keeping the cup's heading in the world fixed, so that every joint of the demonstrations varies
@@ -78,9 +82,13 @@ def grasp_waypoint(obs: jax.Array) -> tuple[jax.Array, jax.Array]:
 
 def grasp_action(obs: jax.Array) -> jax.Array:
     """The grasp expert: obs [21] -> action [7] (joints, then suction +0.5 on / -0.5 off)."""
+    from envs import ur5_grasp as g
+
     goal, suction = grasp_waypoint(obs)
+    near = jnp.logical_and(jnp.linalg.norm(obs[g.OBS_TO_TOP]) < APPROACH, obs[g.OBS_ATTACHED] < 0.5)
+    joints = joint_action(obs[:6], goal, jnp.where(near, APPROACH_CAP, STEP_CAP))
     # +-0.5: the env only reads the sign; interior values keep a tanh-squashed policy able to match them
-    return jnp.concatenate([joint_action(obs[:6], goal), jnp.where(suction, 0.5, -0.5)[None]])
+    return jnp.concatenate([joints, jnp.where(suction, 0.5, -0.5)[None]])
 
 
 def act_fn(env_name: str):

@@ -180,7 +180,8 @@ with CheckpointStore(sys.argv[1]) as s:
 def test_restore_on_one_cpu_of_tree_saved_on_other_devices(tmp_path):
     # Saved by another process whose arrays live on devices this process does
     # not have (a 2-device mesh and device 1), as a GPU run would leave them.
-    env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    xla_flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+    env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS=xla_flags)
     subprocess.run([sys.executable, "-c", SAVE_SHARDED, str(tmp_path / "ckpt")], env=env, check=True)
     assert len(jax.devices()) == 1
     with CheckpointStore(tmp_path / "ckpt") as s:

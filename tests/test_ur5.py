@@ -119,6 +119,12 @@ def test_shipped_demos_are_valid(name):
     assert np.isclose(np.mean(demos.returns()), meta["demo_success"]) and meta["demo_success"] >= 0.98
     assert meta["expert_return"]["mean"] >= 0.98 and meta["random_return"]["mean"] <= 0.05
     assert np.all(np.abs(demos.act) <= 1.0)
+    # the shipped demos are what the shipped expert does: its action on every demo observation (an expert change
+    # without regenerating the demos fails here)
+    from experiments import ur5_expert
+
+    rows = data.to_transitions(demos)
+    np.testing.assert_allclose(np.asarray(ur5_expert.act_fn(name)(rows.obs, None)), demos.act, atol=1e-4)
 
 
 def test_normaliser_floor_puts_exploring_transitions_at_unit_scale():
