@@ -13,7 +13,10 @@ step (ur5_reach: fingertip within 5 cm of the target; ur5_grasp: object lifted >
 succeeded iff its last-step reward is positive. Reported per action mode (`distance_stats`): the success rate,
 percentiles 50/75/90 of the final distance, the fraction of episodes that come within 5 cm at ANY step, and,
 for the failed episodes, percentiles 10/50/90 of their closest distance and their median distance after 25, 50,
-75 and 99 % of the episode's steps. --env defaults to the env of RUN_DIR/config.json. Prints a table; --out
+75 and 99 % of the episode's steps. On ur5_grasp also the suction side (`suction_stats`): how many episodes
+attached the object, how many touched it (within the 2-cm attach radius) without ever attaching, and how many
+failed episodes had the suction on at their closest approach. --env defaults to the env of RUN_DIR/config.json.
+Prints a table; --out
 also writes it as JSON with the run dir, env, episodes, seed, checkpoint iteration, commit and device.
 """
 from __future__ import annotations
@@ -32,6 +35,8 @@ FINAL_PCT = (50, 75, 90)
 CLOSEST_PCT = (10, 50, 90)
 AT_PERCENT = (25, 50, 75, 99)
 OBS_DIST = slice(12, 15)  # target (reach) / object top (grasp) minus fingertip in both envs' observations
+OBS_SUCTION, OBS_ATTACHED = 16, 17  # ur5_grasp only (envs/ur5_grasp.py)
+TOUCH = 0.02  # m: ur5_grasp's attach radius (envs/ur5_grasp.TOUCH)
 
 
 class InputError(ValueError):
@@ -70,6 +75,20 @@ def distance_stats(dist: np.ndarray, success: np.ndarray, radius: float = RADIUS
                          "median_at": median_at}}
 
 
+def suction_stats(dist: np.ndarray, suction: np.ndarray, attached: np.ndarray, success: np.ndarray,
+                  touch: float = TOUCH) -> dict:
+    """The grasp side of one batch: dist / suction / attached [T, N] after each step (suction, attached 0 / 1),
+    success [N]. Returns {attached (fraction ever attached), touched_never_attached (closest < touch, never
+    attached), failed_suction_on_at_closest (fraction of the failed episodes; None when none failed)}."""
+    dist, success = np.asarray(dist, np.float64), np.asarray(success, bool)
+    ever = np.asarray(attached).max(axis=0) > 0.5
+    closest_step = dist.argmin(axis=0)
+    on_at_closest = np.asarray(suction)[closest_step, np.arange(dist.shape[1])] > 0.5
+    fail = ~success
+    return {"attached": float(ever.mean()), "touched_never_attached": float(((dist.min(0) < touch) & ~ever).mean()),
+            "failed_suction_on_at_closest": float(on_at_closest[fail].mean()) if fail.any() else None}
+
+
 def format_table(results: dict) -> str:
     """A short text table of {mode name: distance_stats(...)}."""
     fmt = lambda v: "   -  " if v is None else f"{v:6.3f}"
@@ -82,12 +101,19 @@ def format_table(results: dict) -> str:
                      + " ".join(fmt(v) for v in s["final_pct"].values()) + f"  | {f['n']:6d}  "
                      + " ".join(fmt(v) for v in f["closest_pct"].values()) + "  | "
                      + " ".join(fmt(v) for v in f["median_at"].values()))
+    for name, s in results.items():
+        if "suction" in s:
+            g = s["suction"]
+            lines.append(f"{name:8s} attached {g['attached']:.3f}  touched, never attached "
+                         f"{g['touched_never_attached']:.3f}  failed with suction on at closest "
+                         + fmt(g["failed_suction_on_at_closest"]).strip())
     return "\n".join(lines)
 
 
 # --- rollouts ------------------------------------------------------------------------------------------------
-def rollout(env, act, key, episodes: int) -> tuple[np.ndarray, np.ndarray]:
-    """(dist [T, N], success [N] bool) of N = `episodes` fresh episodes of T = env.spec.episode_length steps.
+def rollout(env, act, key, episodes: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(dist [T, N], success [N] bool, obs [T, N, do] after each step) of N = `episodes` fresh episodes of
+    T = env.spec.episode_length steps.
 
     act(obs [N, do], key) -> action [N, da]; the step-t key is fold_in(k1, t) of (k0, k1) = split(key), the
     resets use split(k0, N). success: the last step's true reward > 0 (the env's metrics['success'] there)."""
@@ -100,12 +126,12 @@ def rollout(env, act, key, episodes: int) -> tuple[np.ndarray, np.ndarray]:
 
         def step(s, t):
             s2, out = jax.vmap(env.step)(s, act(s.obs, jax.random.fold_in(k1, t)))
-            return s2, (jnp.linalg.norm(out.next_obs[:, OBS_DIST], axis=-1), out.reward)
+            return s2, (jnp.linalg.norm(out.next_obs[:, OBS_DIST], axis=-1), out.reward, out.next_obs)
 
         return jax.lax.scan(step, states, jnp.arange(env.spec.episode_length))[1]
 
-    dist, reward = jax.device_get(jax.jit(run)(key))
-    return np.asarray(dist), np.asarray(reward[-1]) > 0
+    dist, reward, obs = jax.device_get(jax.jit(run)(key))
+    return np.asarray(dist), np.asarray(reward[-1]) > 0, np.asarray(obs)
 
 
 def policy_acts(run_dir: str, env_name: str) -> tuple[dict, int | None]:
@@ -173,8 +199,12 @@ def analyse(args: argparse.Namespace) -> dict:
     env_name = resolve_env(args.run_dir, args.env)
     acts, step = policy_acts(args.run_dir, env_name)
     env = registry.make(env_name, backend="native")
-    results = {name: distance_stats(*rollout(env, act, jax.random.PRNGKey(args.seed), args.episodes))
-               for name, act in acts.items()}
+    results = {}
+    for name, act in acts.items():
+        dist, success, obs = rollout(env, act, jax.random.PRNGKey(args.seed), args.episodes)
+        results[name] = distance_stats(dist, success)
+        if env_name == "ur5_grasp":
+            results[name]["suction"] = suction_stats(dist, obs[..., OBS_SUCTION], obs[..., OBS_ATTACHED], success)
     return {"run_dir": str(args.run_dir), "env": env_name, "episodes": args.episodes, "seed": args.seed,
             "checkpoint_iteration": step, "episode_length": env.spec.episode_length, "radius": RADIUS,
             "results": results, "commit": provenance.git_commit(), "device": provenance.device()}

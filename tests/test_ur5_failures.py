@@ -41,6 +41,23 @@ def test_distance_stats_without_failures_and_bad_shapes():
         uf.distance_stats(DIST, SUCCESS[:3])
 
 
+def test_suction_stats_known_answers():
+    from envs import ur5_grasp
+
+    assert (uf.OBS_SUCTION, uf.OBS_ATTACHED, uf.TOUCH) == (ur5_grasp.OBS_SUCTION, ur5_grasp.OBS_ATTACHED,
+                                                            ur5_grasp.TOUCH)
+    # DIST's closest steps per episode: 3, 1, 3, 3 (0-based rows); episode 2 attached (and succeeded)
+    suction = np.array([[0, 0, 0, 0], [0, 1, 1, 1], [1, 1, 1, 1], [1, 1, 1, 0]], float)
+    attached = np.zeros((4, 4))
+    attached[2:, 2] = 1
+    s = uf.suction_stats(DIST, suction, attached, SUCCESS, touch=0.035)
+    assert s["attached"] == 0.25
+    assert s["touched_never_attached"] == 0.25  # episode 0 came within 3.5 cm (3 cm) and never attached
+    # the failed episodes 0, 1, 3: suction at their closest step on, on, off
+    assert s["failed_suction_on_at_closest"] == pytest.approx(2 / 3)
+    assert uf.suction_stats(DIST, suction, attached, np.ones(4, bool))["failed_suction_on_at_closest"] is None
+
+
 def test_step_index_of_a_100_step_episode():
     assert [uf.step_index(p, 100) for p in uf.AT_PERCENT] == [24, 49, 74, 98]
     assert uf.step_index(100, 100) == 99 and uf.step_index(0, 100) == 0
