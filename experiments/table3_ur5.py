@@ -84,6 +84,25 @@ def template(env: str, algo: str, ri: str, args) -> str:
     return shlex.join(["python", *cmd[1:]])
 
 
+def flags_of_run(env: str, algo: str, ri: str, rdir: Path) -> list[str]:
+    """The CLI flags a finished run was made with, read back from its config.json: every setting that differs
+    from what `--env ENV --algo A --reward-input R --preset P` alone gives now (seed, run dir, force-new aside),
+    so that the command reproduces the run with today's defaults."""
+    from mairl_jax import cli
+    from mairl_jax.config import to_dict
+
+    def flat(d, prefix=""):
+        return {k: v for key, val in d.items()
+                for k, v in (flat(val, f"{prefix}{key}.").items() if isinstance(val, dict) else [(prefix + key, val)])}
+
+    ran = json.loads((rdir / "config.json").read_text())
+    cli_algo, _ = VARIANTS.get(algo, (algo, []))
+    base = ["--env", env, "--algo", cli_algo, "--reward-input", ri, "--preset", ran["preset"]]
+    default, made = flat(to_dict(cli.parse(base))), flat(ran)
+    changed = sorted(k for k in made if made[k] != default.get(k) and k not in ("seed", "run_dir", "force_new"))
+    return ["--preset", ran["preset"], *[a for k in changed for a in (f"--{k.replace('_', '-')}", str(made[k]))]]
+
+
 def reference_records(env: str) -> list[dict]:
     """The expert and random rows of an env from ENV_meta.json (success rates of the scripted expert and of
     uniform random actions over the meta's evaluation episodes)."""
@@ -279,7 +298,13 @@ def records_from_runs(args) -> list[dict]:
             if not found and (env, label(a, ri)) in kept:
                 records.append(kept[(env, label(a, ri))])
                 continue
-            records.append(aggregate(env, a, ri, sums, [s for s, _ in found], template(env, a, ri, args), []))
+            cmd = template(env, a, ri, args)
+            if found and (found[0][1] / "config.json").exists():  # the flags the runs were made with, not args'
+                run = t2._rel(t2.run_dir(args.runs_dir, env, a, ri, "{seed}"))
+                cmd = shlex.join(["python", "-m", "mairl_jax.cli", "--env", env, "--algo", VARIANTS.get(a, (a,))[0],
+                                  "--reward-input", ri, "--seed", "{seed}", "--run-dir", str(run),
+                                  *flags_of_run(env, a, ri, found[0][1])])
+            records.append(aggregate(env, a, ri, sums, [s for s, _ in found], cmd, []))
     return records
 
 

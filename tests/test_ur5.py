@@ -209,10 +209,21 @@ def test_table3_plot_only_keeps_earlier_rows_only_where_nothing_was_rerun(tmp_pa
     fresh.mkdir(parents=True)
     (fresh / "summary.json").write_text(json.dumps({"return_mean": 0.9, "return_mean_action": 0.95, "wall_s": 2.0,
                                                     "env_steps": 16}))
+    from mairl_jax import cli
+    from mairl_jax.config import to_dict
+
+    made = cli.parse(["--env", "ur5_reach", "--algo", "mairl", "--reward-input", "s,a", "--preset", "cpu", "--seed",
+                      "0", "--train.iterations", "7", "--policy.lr-decay", "linear"])
+    (fresh / "config.json").write_text(json.dumps(to_dict(made)))
     args = t3.parse_args(["--envs", "ur5_reach", "--seeds", "1", "--only", "mairl,gail,airl,mgail", "--plot-only",
-                          "--runs-dir", str(tmp_path / "runs"), "--keep", str(tmp_path / "old.json")])
+                          "--runs-dir", str(tmp_path / "runs"), "--keep", str(tmp_path / "old.json"),
+                          "--budget", "5"])
     rows = {r["method"]: r for r in t3.records_from_runs(args) if "algo" in r}
     assert rows["MAIRL(s,a)"]["return_mean"]["mean"] == 0.9 and "kept_from" not in rows["MAIRL(s,a)"]
+    # the record names the flags its run was made with (read back from config.json), not --plot-only's own
+    cmd = rows["MAIRL(s,a)"]["command"]
+    assert "--train.iterations 7" in cmd and "--policy.lr-decay linear" in cmd and "max-minutes" not in cmd, cmd
+    assert "--seed '{seed}'" in cmd and "--preset cpu" in cmd
     assert rows["GAIL(s,a)"]["return_mean"]["mean"] == 0.2 and "0123456789" in rows["GAIL(s,a)"]["kept_from"]
     assert rows["AIRL(s,a)"]["return_mean"] is None and "kept_from" not in rows["AIRL(s,a)"]
     assert rows["MGAIL(s,a)"]["kept_from"] == "first.json (commit fedcba9876)"
