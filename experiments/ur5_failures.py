@@ -16,8 +16,8 @@ for the failed episodes, percentiles 10/50/90 of their closest distance and thei
 75 and 99 % of the episode's steps. On ur5_grasp also the suction side (`suction_stats`): how many episodes
 attached the object, how many touched it (within the 2-cm attach radius) without ever attaching, and how many
 failed episodes had the suction on at their closest approach. --env defaults to the env of RUN_DIR/config.json.
-Prints a table; --out
-also writes it as JSON with the run dir, env, episodes, seed, checkpoint iteration, commit and device.
+Prints a table; --out also writes it as JSON with the run dir, env, episodes, seed, checkpoint iteration, commit
+and device.
 """
 from __future__ import annotations
 
