@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs import registry, ur5
+from envs import ur5_grasp as g
 from envs import ur5_kinematics as kin
 
 EXPERTS = Path(__file__).resolve().parent / "experts"
@@ -66,8 +67,6 @@ def reach_action(obs: jax.Array) -> jax.Array:
 
 def grasp_waypoint(obs: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(fingertip goal [3], suction on []) of the grasp expert from a ur5_grasp observation [21]."""
-    from envs import ur5_grasp as g
-
     q = obs[:6]
     tip = kin.fingertip_pos(q)
     top = tip + obs[g.OBS_TO_TOP]
@@ -82,8 +81,6 @@ def grasp_waypoint(obs: jax.Array) -> tuple[jax.Array, jax.Array]:
 
 def grasp_action(obs: jax.Array) -> jax.Array:
     """The grasp expert: obs [21] -> action [7] (joints, then suction +0.5 on / -0.5 off)."""
-    from envs import ur5_grasp as g
-
     goal, suction = grasp_waypoint(obs)
     near = jnp.logical_and(jnp.linalg.norm(obs[g.OBS_TO_TOP]) < APPROACH, obs[g.OBS_ATTACHED] < 0.5)
     joints = joint_action(obs[:6], goal, jnp.where(near, APPROACH_CAP, STEP_CAP))
