@@ -24,6 +24,7 @@ class EnvSpec:
     discrete: bool  # True: the env takes a one-hot action of length act_dim
     episode_length: int  # time limit; reaching it is a truncation, not a termination
     differentiable: bool = False  # True if step() is differentiable in (state, action) (sim gradient mode)
+    binary_actions: tuple = ()  # continuous only: action indices the env reads as on (> 0) / off, e.g. a suction cup
 
 
 @struct.dataclass

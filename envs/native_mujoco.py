@@ -246,7 +246,8 @@ class NativeEnv:
         if len(obs_shape) != 1:
             raise ValueError(f"expected a flat observation, got shape {obs_shape}")
         self.spec = EnvSpec(name=name, obs_dim=int(obs_shape[0]), act_dim=int(env.action_size), discrete=False,
-                            episode_length=int(episode_length), differentiable=False)
+                            episode_length=int(episode_length), differentiable=False,
+                            binary_actions=tuple(getattr(env, "binary_actions", ())))
 
     @property
     def brax_env(self):

@@ -95,7 +95,8 @@ def _brax_env_class():
             self._env, self.backend, self.reset_mode = env, "mjx", "cheap"
             obs_dim = jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape[0]
             self.spec = EnvSpec(name=name, obs_dim=int(obs_dim), act_dim=int(env.action_size), discrete=False,
-                                episode_length=int(episode_length), differentiable=bool(differentiable))
+                                episode_length=int(episode_length), differentiable=bool(differentiable),
+                                binary_actions=tuple(getattr(env, "binary_actions", ())))
 
     return Ur5BraxEnv
 

@@ -54,6 +54,8 @@ def object_update(tip, suction, obj, attached, offset, shape):
 class Ur5Grasp(ArmEnv):
     """The `ur5_grasp` brax env (see the module docstring)."""
 
+    binary_actions = (6,)  # the suction command: EnvSpec.binary_actions, a Bernoulli action of the policy
+
     @property
     def action_size(self) -> int:
         return 7

@@ -40,7 +40,13 @@ class PolicyConfig:
     max_log_std: float = 1.0
     """Upper clip of the log standard deviation."""
     gumbel_tau: float = 1.0
-    """Discrete envs: Gumbel-softmax temperature of the straight-through estimator."""
+    """Discrete envs, and binary action dimensions: temperature of the straight-through estimator."""
+    binary_actions: Literal["env", "none"] = "none"
+    """Continuous envs: `env` makes the dimensions the env reads as on / off (EnvSpec.binary_actions, e.g.
+    ur5_grasp's suction) Bernoulli actions a in {-1, +1} with a straight-through logistic sample, so the pathwise
+    gradient reaches them (a Gaussian clipped at the bound where the expert's on / off actions lie passes none);
+    `none`: a Gaussian on every dimension. The continuous presets use `env`; `none` is what configs saved
+    before the field load as."""
     bc_batch: int = 512
     """BC (and bc_init_steps): expert transitions per gradient step (BC has no discriminator, so not disc.batch)."""
     bc_init_steps: int = 0
@@ -238,7 +244,8 @@ def preset_config(env: str, preset: str, **top) -> Config:
                         buffer_size=1_000_000, eval_episodes=100, iters_per_chunk=50, checkpoint_every=2,
                         entropy_weight=1.0)
     cfg = Config(env=env, preset=preset, train=train, demo_episodes=50, demo_steps=1000,
-                 policy=PolicyConfig(lr=1e-3, updates_per_iter=4, mean_frame="expert", action_bound="auto"),
+                 policy=PolicyConfig(lr=1e-3, updates_per_iter=4, mean_frame="expert", action_bound="auto",
+                                     binary_actions="env"),
                  dynamics=DynamicsConfig(lr=3e-4, updates_per_iter=10), disc=DiscConfig(updates_per_iter=2), **top)
     if preset == "cpu":  # K_F = 5: same returns as 10 on pointmass, a third less time per iteration. 3000 iterations
         # (2.4M env steps) take ~25 min on 2 cores with the native MuJoCo backend; its evaluations are cheap.

@@ -3,7 +3,9 @@
 Replaying stored noise through `act` reproduces a collected action exactly while giving its pathwise
 derivative. Continuous envs: a Gaussian whose samples are clipped to the action box (default; log pi is the
 censored-Gaussian probability, so expert actions at +-1 are likely, not impossible), tanh-squashed, or plain; Gumbel-softmax straight-through for
-discrete ones (the env receives the one-hot argmax; gradients flow through the soft sample).
+discrete ones (the env receives the one-hot argmax; gradients flow through the soft sample). A continuous env's
+binary dimensions (EnvSpec.binary_actions, with policy.binary_actions `env`) are Bernoulli: a in {-1, +1}, on with
+probability sigmoid(logit), the logit in the Gaussian mean's slot, sampled straight-through from logistic noise.
 """
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ import dataclasses
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mairl_jax.config import PolicyConfig
 from mairl_jax.networks import MLP
@@ -35,11 +38,18 @@ class Policy:
     cfg: PolicyConfig
     act_dim: int
     discrete: bool
+    binary: tuple = ()  # continuous only: the Bernoulli action indices
 
     @classmethod
     def for_env(cls, cfg: PolicyConfig, env) -> "Policy":
-        """The policy of `env` (its EnvSpec's act_dim and discrete)."""
-        return cls(cfg, env.spec.act_dim, env.spec.discrete)
+        """The policy of `env` (its EnvSpec's act_dim, discrete and, with cfg.binary_actions `env`, binary_actions)."""
+        binary = tuple(env.spec.binary_actions) if cfg.binary_actions == "env" else ()
+        return cls(cfg, env.spec.act_dim, env.spec.discrete, binary)
+
+    @property
+    def _is_binary(self) -> np.ndarray:
+        """[act_dim] bool, static: True at the Bernoulli dimensions."""
+        return np.isin(np.arange(self.act_dim), self.binary)
 
     @property
     def net(self) -> _PolicyNet:
@@ -62,8 +72,11 @@ class Policy:
         return params
 
     def _expert_marginal(self, params, norm):
-        """params whose head starts at the expert's action marginal (and, framed, hold the frame)."""
-        center = jnp.clip(norm.act_mean, -0.9, 0.9)
+        """params whose head starts at the expert's action marginal (and, framed, hold the frame). A Bernoulli
+        dimension's logit starts at logit(P(expert on)), P from its mean action in {-1, +1}, and moves in logit units."""
+        p_on = jnp.clip((norm.act_mean + 1.0) / 2.0, 0.02, 0.98)
+        center = jnp.where(self._is_binary, jnp.log(p_on / (1.0 - p_on)), jnp.clip(norm.act_mean, -0.9, 0.9))
+        scale = jnp.where(self._is_binary, 1.0, norm.act_std)
         framed = self.cfg.mean_frame == "expert"
         mlp = dict(params["params"]["MLP_0"])
         last = max((k for k in mlp if k.startswith("Dense_")), key=lambda k: int(k[len("Dense_"):]))
@@ -71,7 +84,7 @@ class Policy:
         mu_bias = jnp.zeros_like(center) if framed else center
         mlp[last] = {**mlp[last], "bias": jnp.concatenate([mu_bias, jnp.log(norm.act_std)])}
         params = {**params, "params": {**params["params"], "MLP_0": mlp}}
-        return {**params, "mean_frame": {"center": center, "scale": norm.act_std}} if framed else params
+        return {**params, "mean_frame": {"center": center, "scale": scale}} if framed else params
 
     def noise(self, key: jax.Array, batch_shape: tuple) -> jax.Array:
         """eps [*batch_shape, act_dim]: standard normal (continuous) or standard Gumbel (discrete)."""
@@ -89,6 +102,9 @@ class Policy:
                     "clip": (clipped, _censored_logp(clipped, mu, log_std)),
                     "none": (u, _normal_logpdf(eps, log_std))}
         a, logp = self._per_dimension(params, per_kind)
+        if self.binary:
+            on, logp_on = binary_straight_through(mu, logistic_from_normal(eps), self.cfg.gumbel_tau)
+            a, logp = jnp.where(self._is_binary, 2.0 * on - 1.0, a), jnp.where(self._is_binary, logp_on, logp)
         return a, jnp.sum(logp, axis=-1)
 
     def log_prob(self, params, obs_n: jax.Array, action: jax.Array) -> jax.Array:
@@ -100,15 +116,20 @@ class Policy:
         u = jnp.arctanh(jnp.clip(action, -1 + 1e-6, 1 - 1e-6))
         per_kind = {"tanh": (None, density(u) - _log_tanh_jacobian(u)),
                     "clip": (None, _censored_logp(action, mu, log_std)), "none": (None, density(action))}
-        return jnp.sum(self._per_dimension(params, per_kind)[1], axis=-1)
+        logp = self._per_dimension(params, per_kind)[1]
+        if self.binary:
+            logp = jnp.where(self._is_binary, jax.nn.log_sigmoid(jnp.where(action > 0, mu, -mu)), logp)
+        return jnp.sum(logp, axis=-1)
 
     def mode(self, params, obs_n: jax.Array) -> jax.Array:
-        """Deterministic action [..., da]: the mean (squashed or clipped) or the most likely one-hot action."""
+        """Deterministic action [..., da]: the mean (squashed or clipped) or the most likely one-hot action; a
+        Bernoulli dimension's more likely value (+1 at P(on) >= 1/2)."""
         if self.discrete:
             return jax.nn.one_hot(jnp.argmax(self.logits(params, obs_n), -1), self.act_dim)
         mu, _ = self._gaussian(params, obs_n)
         per_kind = {"tanh": (jnp.tanh(mu), None), "clip": (jnp.clip(mu, -1.0, 1.0), None), "none": (mu, None)}
-        return self._per_dimension(params, per_kind)[0]
+        a = self._per_dimension(params, per_kind)[0]
+        return jnp.where(self._is_binary, jnp.where(mu >= 0, 1.0, -1.0), a) if self.binary else a
 
     def _per_dimension(self, params, per_kind: dict):
         """The (action, per-component log-prob) pair of cfg.action_bound from per_kind {kind: (a, logp)}; `auto`
@@ -153,6 +174,21 @@ def gumbel_straight_through(logits: jax.Array, gumbel: jax.Array, tau: float):
     y_hard = jax.nn.one_hot(jnp.argmax(y_soft, -1), logits.shape[-1])
     y = y_soft + jax.lax.stop_gradient(y_hard - y_soft)
     return y, jnp.sum(y * jax.nn.log_softmax(logits), axis=-1)
+
+
+def binary_straight_through(logit: jax.Array, noise: jax.Array, tau: float):
+    """(on [...] in {0, 1}, log pi(on) [...]) of a Bernoulli(sigmoid(logit)) sample from logistic noise [...].
+    Forward: on = 1 where logit + noise > 0; backward: gradient of sigmoid((logit + noise) / tau)."""
+    z = logit + noise
+    soft = jax.nn.sigmoid(z / tau)
+    on = soft + jax.lax.stop_gradient((z > 0).astype(soft.dtype) - soft)
+    return on, on * jax.nn.log_sigmoid(logit) + (1.0 - on) * jax.nn.log_sigmoid(-logit)
+
+
+def logistic_from_normal(eps: jax.Array) -> jax.Array:
+    """Standard logistic noise [...] from standard normal eps [...] (log u - log(1 - u), u = Phi(eps)), so the
+    policy's noise stays one normal draw per dimension and replaying eps replays a Bernoulli sample."""
+    return jax.scipy.special.log_ndtr(eps) - jax.scipy.special.log_ndtr(-eps)
 
 
 def _normal_logpdf(z: jax.Array, log_std: jax.Array) -> jax.Array:
