@@ -77,7 +77,19 @@ def load_expert(cfg: Config, out_dir: Path | None):
     demos = expert_demos(cfg, env)
     if generates_demos(cfg, env) and out_dir is not None:
         data.save(Path(out_dir) / "demos.npz", demos)
-    return env, demos, data.to_transitions(demos)
+    return env, demos, expert_transitions(cfg, env, demos)
+
+
+def expert_transitions(cfg: Config, env, demos: Demonstrations) -> data.ExpertTransitions:
+    """demos' (s, a, s', term) rows [M]. With Bernoulli policy dimensions (policy.binary_actions `env`) the env's
+    binary actions become the +-1 the policy emits: the env reads only their sign (the expert's action is the
+    same), and D and F must not tell the expert apart by a magnitude the policy cannot produce."""
+    expert = data.to_transitions(demos)
+    binary = list(env.spec.binary_actions) if cfg.policy.binary_actions == "env" and not env.spec.discrete else []
+    if not binary:
+        return expert
+    signs = np.where(np.asarray(expert.act)[:, binary] > 0, 1.0, -1.0).astype(np.float32)
+    return dataclasses.replace(expert, act=expert.act.at[:, binary].set(signs))
 
 
 def reference_returns(cfg: Config, env, demos: Demonstrations, key) -> tuple[float, float]:

@@ -87,3 +87,22 @@ def test_ur5_grasp_declares_its_suction_binary(setting, expected):
     assert env.spec.binary_actions == (6,)
     cfg = dataclasses.replace(CFG, binary_actions=setting)
     assert Policy.for_env(cfg, env).binary == expected
+
+
+@pytest.mark.parametrize("setting", ["env", "none"])
+def test_ur5_grasp_expert_suction_is_plus_minus_one_for_a_bernoulli_policy(setting):
+    """The shipped expert commands suction +-0.5; the Bernoulli policy emits +-1, so its expert transitions carry
+    the sign (what the env reads); the demonstrations themselves (and their digest) stay the file's."""
+    from mairl_jax import data
+    from mairl_jax.inputs import EXPERTS_DIR, load_expert
+
+    cfg = dataclasses.replace(preset_config("ur5_grasp", "tiny"), backend="native")
+    cfg = dataclasses.replace(cfg, policy=dataclasses.replace(cfg.policy, binary_actions=setting))
+    _, demos, expert = load_expert(cfg, None)
+    shipped = data.load(EXPERTS_DIR / "ur5_grasp.npz")
+    assert data.digest(demos) == data.digest(shipped)
+    suction, joints = np.asarray(expert.act[:, 6]), np.asarray(expert.act[:, :6])
+    np.testing.assert_array_equal(joints, shipped.act[:, :6])
+    want = np.sign(shipped.act[:, 6]) if setting == "env" else shipped.act[:, 6]
+    np.testing.assert_array_equal(suction, want)
+    assert set(np.unique(np.abs(shipped.act[:, 6]))) == {0.5}  # what makes the mapping matter
