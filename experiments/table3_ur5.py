@@ -89,7 +89,7 @@ def flags_of_run(env: str, algo: str, ri: str, rdir: Path) -> list[str]:
     from what `--env ENV --algo A --reward-input R --preset P` alone gives now (seed, run dir, force-new aside),
     so that the command reproduces the run with today's defaults."""
     from mairl_jax import cli
-    from mairl_jax.config import to_dict
+    from mairl_jax.config import from_dict, to_dict
 
     def flat(d, prefix=""):
         return {k: v for key, val in d.items()
@@ -98,7 +98,8 @@ def flags_of_run(env: str, algo: str, ri: str, rdir: Path) -> list[str]:
     ran = json.loads((rdir / "config.json").read_text())
     cli_algo, _ = VARIANTS.get(algo, (algo, []))
     base = ["--env", env, "--algo", cli_algo, "--reward-input", ri, "--preset", ran["preset"]]
-    default, made = flat(to_dict(cli.parse(base))), flat(ran)
+    # through from_dict: a field the run's config.json predates counts as what it loads as (its old default)
+    default, made = flat(to_dict(cli.parse(base))), flat(to_dict(from_dict(ran)))
     changed = sorted(k for k in made if made[k] != default.get(k) and k not in ("seed", "run_dir", "force_new"))
     return ["--preset", ran["preset"], *[a for k in changed for a in (f"--{k.replace('_', '-')}", str(made[k]))]]
 

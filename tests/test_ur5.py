@@ -214,7 +214,9 @@ def test_table3_plot_only_keeps_earlier_rows_only_where_nothing_was_rerun(tmp_pa
 
     made = cli.parse(["--env", "ur5_reach", "--algo", "mairl", "--reward-input", "s,a", "--preset", "cpu", "--seed",
                       "0", "--train.iterations", "7", "--policy.lr-decay", "linear"])
-    (fresh / "config.json").write_text(json.dumps(to_dict(made)))
+    saved = to_dict(made)
+    del saved["policy"]["binary_actions"]  # a run older than the field: it loads (and ran) as `none`
+    (fresh / "config.json").write_text(json.dumps(saved))
     args = t3.parse_args(["--envs", "ur5_reach", "--seeds", "1", "--only", "mairl,gail,airl,mgail", "--plot-only",
                           "--runs-dir", str(tmp_path / "runs"), "--keep", str(tmp_path / "old.json"),
                           "--budget", "5"])
@@ -223,7 +225,7 @@ def test_table3_plot_only_keeps_earlier_rows_only_where_nothing_was_rerun(tmp_pa
     # the record names the flags its run was made with (read back from config.json), not --plot-only's own
     cmd = rows["MAIRL(s,a)"]["command"]
     assert "--train.iterations 7" in cmd and "--policy.lr-decay linear" in cmd and "max-minutes" not in cmd, cmd
-    assert "--seed '{seed}'" in cmd and "--preset cpu" in cmd
+    assert "--seed '{seed}'" in cmd and "--preset cpu" in cmd and "--policy.binary-actions none" in cmd, cmd
     assert rows["GAIL(s,a)"]["return_mean"]["mean"] == 0.2 and "0123456789" in rows["GAIL(s,a)"]["kept_from"]
     assert rows["AIRL(s,a)"]["return_mean"] is None and "kept_from" not in rows["AIRL(s,a)"]
     assert rows["MGAIL(s,a)"]["kept_from"] == "first.json (commit fedcba9876)"
