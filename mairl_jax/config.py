@@ -43,9 +43,9 @@ class PolicyConfig:
     """Discrete envs, and binary action dimensions: temperature of the straight-through estimator."""
     binary_actions: Literal["env", "none"] = "none"
     """Continuous envs: `env` makes the dimensions the env reads as on / off (EnvSpec.binary_actions, e.g.
-    ur5_grasp's suction) Bernoulli actions a in {-1, +1} with a straight-through logistic sample, so the pathwise
-    gradient reaches them (a Gaussian clipped at the bound where the expert's on / off actions lie passes none);
-    `none`: a Gaussian on every dimension. The continuous presets use `env`; `none` is what configs saved
+    ur5_grasp's suction) Bernoulli actions a in {-1, +1} with a straight-through logistic sample: one probability
+    of "on" per state, and D sees the same two values from expert and policy (with a Gaussian, a continuous value
+    whose magnitude the env ignores); `none`: a Gaussian on every dimension. The continuous presets use `env`; `none` is what configs saved
     before the field load as."""
     bc_batch: int = 512
     """BC (and bc_init_steps): expert transitions per gradient step (BC has no discriminator, so not disc.batch)."""

@@ -39,8 +39,7 @@ def test_binary_dimension_samples_plus_minus_one_at_the_experts_rate_and_log_pro
 
 
 def test_the_pathwise_gradient_reaches_a_binary_dimension():
-    """d(reward)/d(logit) through the straight-through sample is positive when the reward prefers +1, where a
-    Gaussian clipped at the expert's +-1 passes none (its samples sit beyond the bound)."""
+    """d(reward)/d(logit) through the straight-through sample is positive when the reward prefers +1."""
     policy, params, _ = _policy_and_params(p_on=0.5)
     obs = jnp.zeros((256, 4))
     eps = policy.noise(jax.random.PRNGKey(3), (256,))
