@@ -50,11 +50,16 @@ def test_the_pathwise_gradient_reaches_a_binary_dimension():
     assert float(jnp.abs(g[last]["bias"][3 + 1])) == 0.0  # its log-std slot is unused
 
 
-def test_replaying_the_noise_replays_the_sample_and_logistic_noise_is_logistic():
+def test_the_sample_is_the_inverse_cdf_of_the_stored_noise_and_logistic_noise_is_logistic():
+    """Replaying stored eps replays the sample because it is a fixed function of eps: on exactly where
+    Phi(eps) > P(off) = sigmoid(-logit) (the logistic draw log u - log(1 - u) of u = Phi(eps) exceeds -logit)."""
     policy, params, _ = _policy_and_params()
-    obs = jax.random.normal(jax.random.PRNGKey(4), (64, 4))
-    eps = policy.noise(jax.random.PRNGKey(5), (64,))
-    np.testing.assert_array_equal(policy.act(params, obs, eps)[0], policy.act(params, obs, eps)[0])
+    obs = jax.random.normal(jax.random.PRNGKey(4), (4096, 4))
+    eps = policy.noise(jax.random.PRNGKey(5), (4096,))
+    logit = policy._gaussian(params, obs)[0][:, 1]
+    on = np.asarray(policy.act(params, obs, eps)[0][:, 1]) > 0
+    want = np.asarray(jax.scipy.special.ndtr(eps[:, 1]) > jax.nn.sigmoid(-logit))
+    assert np.mean(on != want) < 1e-3 and 0.1 < on.mean() < 0.9  # ties only at float rounding
     z = np.asarray(logistic_from_normal(jax.random.normal(jax.random.PRNGKey(6), (200000,))))
     assert np.all(np.isfinite(z))
     assert abs(z.std() - np.pi / np.sqrt(3.0)) < 0.02 and abs(np.median(z)) < 0.02  # logistic(0, 1)
