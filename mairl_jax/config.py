@@ -117,6 +117,25 @@ class DynamicsConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class CriticConfig:
+    kind: Literal["none", "td_lambda"] = "none"
+    """MAIRL / MGAIL (model / imagined gradients), not in the paper: `td_lambda` adds gamma * V(s_hat) at the end of
+    each pathwise segment (and of the rollout, and at time limits), V a value of r_hat trained on each iteration's
+    rollout by TD(lambda) targets, so an action is credited beyond the cut of the state gradient (SHAC-style);
+    the gradient reaches V's input through F. `none`: the paper's truncated pathwise objective."""
+    hidden: int = 64
+    """Hidden units per layer of V."""
+    depth: int = 2
+    """Hidden layers of V."""
+    lr: float = 1e-3
+    """Adam learning rate of V."""
+    lam: float = 0.95
+    """lambda of the TD(lambda) targets (0: one-step targets; 1: discounted returns bootstrapped at the ends)."""
+    updates_per_iter: int = 5
+    """Full-batch Adam steps of V per iteration on that iteration's rollout (targets computed once)."""
+
+
+@dataclasses.dataclass(frozen=True)
 class TrainConfig:
     num_envs: int = 64
     """N: parallel environments."""
@@ -200,6 +219,7 @@ class Config:
     policy: PolicyConfig = PolicyConfig()
     disc: DiscConfig = DiscConfig()
     dynamics: DynamicsConfig = DynamicsConfig()
+    critic: CriticConfig = CriticConfig()
     train: TrainConfig = TrainConfig()
 
 
@@ -270,6 +290,7 @@ def to_dict(cfg: Config) -> dict:
 
 def from_dict(d: dict) -> Config:
     """Inverse of to_dict."""
-    sections = {"policy": PolicyConfig, "disc": DiscConfig, "dynamics": DynamicsConfig, "train": TrainConfig}
+    sections = {"policy": PolicyConfig, "disc": DiscConfig, "dynamics": DynamicsConfig, "critic": CriticConfig,
+                "train": TrainConfig}
     kw = {k: (sections[k](**v) if k in sections else v) for k, v in d.items()}
     return Config(**kw)

@@ -66,12 +66,14 @@ class ReplayFns:
     """The three differentiable maps a replay needs, with parameters bound.
 
     act(s [N, do], eps [N, da]) -> (a [N, da], logp [N]); next(carry, s, a) -> (carry, s' [N, do]);
-    f(s, a, s', term [N]) -> [N]. All take raw (unnormalised) states.
+    f(s, a, s', term [N]) -> [N]; value(s) -> [N], the critic bootstrapped where the state gradient is cut
+    (None: no bootstrap, the paper's objective). All take raw (unnormalised) states.
     """
 
     act: Callable
     next: Callable
     f: Callable
+    value: Callable | None = None
 
 
 def network_fns(policy_params, dyn_params, disc_params, norm: Normalizer, policy: Policy, dynamics: DynamicsModel,
@@ -113,18 +115,27 @@ def tabular_fns(policy_params, dyn_params, disc_params, norm: Normalizer, policy
     )
 
 
+def bootstrap_flags(rollout: Rollout, cut: jax.Array) -> jax.Array:
+    """[T, N]: the critic is added after step t (the state gradient is cut before t + 1, or the rollout ends at t)
+    unless the episode terminates at t."""
+    next_cut = jnp.concatenate([cut[1:], jnp.ones_like(cut[:1])], 0)
+    return next_cut & (rollout.term == 0)
+
+
 def model_objective(fns: ReplayFns, rollout: Rollout, norm: Normalizer, dyn_carry0: jax.Array, spec: PathwiseSpec):
-    """Pathwise objective J = (1/N) sum_n sum_t gamma^k r_hat_t (k = steps since the episode started in the segment).
+    """Pathwise objective J = (1/N) sum_n sum_t gamma^k (r_hat_t + b_t gamma V(s_hat_{t+1})) (k = steps since the
+    episode started in the segment; b_t = bootstrap_flags, and the V term only when fns.value is set).
 
     fns: the maps with parameters bound (build them inside the loss to differentiate w.r.t. the policy).
     rollout: [T, N]; dyn_carry0: F's initial carry [N, c]. Returns (J [], metrics).
     """
     _, n = rollout.term.shape
     restart, cut = segment_flags(rollout, spec.truncation)
+    boot = bootstrap_flags(rollout, cut)
 
     def body(carry, x):
         s_hat, dyn_carry, weight = carry
-        tr, restart_t, cut_t = x
+        tr, restart_t, cut_t, boot_t = x
         s_hat = jnp.where(cut_t[:, None], tr.obs, s_hat)
         weight = jnp.where(restart_t, 1.0, weight)
         dyn_carry = jnp.where(restart_t[:, None], 0.0, dyn_carry)
@@ -138,10 +149,11 @@ def model_objective(fns: ReplayFns, rollout: Rollout, norm: Normalizer, dyn_carr
             if spec.gate > 0:
                 s_next = jnp.where((err > spec.gate)[:, None], sg(tr.next_obs), s_next)
         r_hat = generator_reward(fns.f(s_hat, act, s_next, tr.term), logp, spec.entropy_weight)
-        return (s_next, dyn_carry, weight * spec.gamma), (weight * r_hat, r_hat, err)
+        tail = 0.0 if fns.value is None else jnp.where(boot_t, spec.gamma * fns.value(s_next), 0.0)
+        return (s_next, dyn_carry, weight * spec.gamma), (weight * (r_hat + tail), r_hat, err)
 
     init = (jnp.zeros_like(rollout.obs[0]), dyn_carry0, jnp.ones((n,)))
-    _, (weighted, r_hat, err) = jax.lax.scan(body, init, (rollout, restart, cut))
+    _, (weighted, r_hat, err) = jax.lax.scan(body, init, (rollout, restart, cut, boot))
     objective = jnp.sum(weighted) / n
     return objective, {"r_hat": jnp.mean(r_hat), "model_err": jnp.mean(err)}
 

@@ -30,3 +30,5 @@ class TrainState:
     env_steps: jax.Array  # [] int32, env steps collected
     nonfinite: jax.Array  # [] int32, policy updates skipped as non-finite (total)
     nonfinite_streak: jax.Array  # [] int32, consecutive skipped policy updates
+    critic_params: Any = None  # V of critic.kind td_lambda (None when off: checkpoints as before the critic)
+    critic_opt: Any = None

@@ -1,7 +1,8 @@
 """MAIRL training: init(key, expert) -> TrainState; update(state, expert) -> (state, metrics); jitted chunks.
 
 One iteration: collect T steps of N envs (no gradient) -> add to the ring buffer -> K_F model updates ->
-K_D discriminator updates -> one pathwise policy update (after the warm-up). In `sim` mode the policy
+K_D discriminator updates -> (critic.kind td_lambda) V fitted to the rollout's TD(lambda) targets of r_hat ->
+the pathwise policy updates (after the warm-up). In `sim` mode the policy
 gradient comes with the collection (a differentiable rollout through the simulator) and uses D before this
 iteration's D update.
 """
@@ -20,9 +21,10 @@ from mairl_jax import cloning
 from mairl_jax import diagnostics
 from mairl_jax import normalizer
 from mairl_jax.config import Config
+from mairl_jax.critic import Critic, lambda_returns
 from mairl_jax.data import sample as sample_expert
-from mairl_jax.discriminator import (AirlDiscriminator, bce_loss, below_max_accuracy, disc_metrics, input_grad_penalty,
-                                    logit, perturb)
+from mairl_jax.discriminator import (AirlDiscriminator, bce_loss, below_max_accuracy, disc_metrics, generator_reward,
+                                    input_grad_penalty, logit, perturb)
 from mairl_jax.dynamics import DynamicsModel
 from mairl_jax.optim import guarded_step
 from mairl_jax.policy import Policy
@@ -80,6 +82,11 @@ class Mairl:
         return PathwiseSpec(gamma=t.gamma, entropy_weight=t.entropy_weight, gate=t.gate, imagined=imagined,
                             truncation=t.imagined_horizon if imagined else t.truncation)
 
+    @property
+    def critic(self) -> Critic | None:
+        """The value function bootstrapped at the cuts (critic.kind td_lambda), or None (the paper's objective)."""
+        return None if self.cfg.critic.kind == "none" else Critic(self.cfg.critic, self.cfg.train.gamma)
+
     def optimizers(self):
         """(policy, disc, dynamics) optax transformations."""
         c, t = self.cfg, self.cfg.train
@@ -105,6 +112,7 @@ class Mairl:
         disc_p = self.disc.init(k_disc, s.obs_dim, s.act_dim)
         dyn_p = self.dynamics.init(k_dyn)
         zero = jnp.int32(0)
+        critic_p = None if self.critic is None else self.critic.init(jax.random.fold_in(key, 13), s.obs_dim)
         return TrainState(
             policy_params=pol_p, policy_opt=tx_pol.init(pol_p), disc_params=disc_p, disc_opt=tx_disc.init(disc_p),
             disc_ema=disc_p,
@@ -112,6 +120,7 @@ class Mairl:
             buffer=rb.init(t.buffer_size, t.num_envs, s.obs_dim, s.act_dim),
             env_state=jax.vmap(self.env.reset)(jax.random.split(k_env, t.num_envs)),
             norm=norm, key=key, iteration=zero, env_steps=zero, nonfinite=zero, nonfinite_streak=zero,
+            critic_params=critic_p, critic_opt=None if critic_p is None else self.critic.optimizer().init(critic_p),
         )
 
     def normalizer(self, key: jax.Array, expert: Transitions) -> normalizer.Normalizer:
@@ -169,14 +178,42 @@ class Mairl:
         ema = optax.incremental_update(params, state.disc_ema, cfg.ema)
         return state.replace(disc_params=params, disc_opt=opt, disc_ema=ema), jax.tree.map(jnp.mean, m)
 
+    def replay_fns(self, state: TrainState, policy_params):
+        """rollout.ReplayFns of the current networks (tabular ones for discrete envs), with the critic if on."""
+        make_fns = tabular_fns if self.env.spec.discrete else network_fns
+        fns = make_fns(policy_params, state.dyn_params, state.disc_params, state.norm, self.policy, self.dynamics,
+                       self.disc)
+        if self.critic is None:
+            return fns
+        critic, params, norm = self.critic, state.critic_params, state.norm
+        if self.env.spec.discrete:  # multilinear in the one-hot cell, as the tabular networks
+            table = critic.value(params, norm.obs(jnp.eye(self.env.spec.obs_dim)))
+            return dataclasses.replace(fns, value=lambda s: s @ table)
+        return dataclasses.replace(fns, value=lambda s: critic.value(params, norm.obs(s)))
+
+    def update_critic(self, state: TrainState, rollout: Rollout):
+        """Fits V to the TD(lambda) targets of r_hat (current D, the rollout's log pi) on rollout [T, N].
+        Returns (state, metrics)."""
+        t, critic = self.cfg.train, self.critic
+        fns = self.replay_fns(state, state.policy_params)
+        flat = lambda x: x.reshape(-1, *x.shape[2:])
+        f = fns.f(flat(rollout.obs), flat(rollout.act), flat(rollout.next_obs), flat(rollout.term))
+        r_hat = generator_reward(f.reshape(rollout.term.shape), rollout.logp, t.entropy_weight)
+        next_v = fns.value(flat(rollout.next_obs)).reshape(rollout.term.shape)
+        done = jnp.maximum(rollout.term, rollout.trunc)
+        targets = sg(lambda_returns(r_hat, next_v, rollout.term, done, t.gamma, self.cfg.critic.lam))
+        params, opt, loss = critic.fit(state.critic_params, state.critic_opt, state.norm.obs(flat(rollout.obs)),
+                                       flat(targets))
+        return state.replace(critic_params=params, critic_opt=opt), {
+            "critic_loss": loss, "critic_target": jnp.mean(targets), "critic_value": jnp.mean(next_v)}
+
     def policy_grad(self, state: TrainState, rollout: Rollout, expert_batch: Transitions | None = None):
         """Gradient of -J (model / imagined modes) w.r.t. the policy, plus policy.bc_weight * T * the BC NLL of
         expert_batch [B] when given. Returns (grads, metrics)."""
-        make_fns = tabular_fns if self.env.spec.discrete else network_fns
         carry0 = self.dynamics.initial_carry(rollout.obs.shape[1:2])
 
         def loss_fn(p):
-            fns = make_fns(p, state.dyn_params, state.disc_params, state.norm, self.policy, self.dynamics, self.disc)
+            fns = self.replay_fns(state, p)
             obj, m = model_objective(fns, rollout, state.norm, carry0, self.pathwise)
             if expert_batch is None:
                 return -obj, m
@@ -247,6 +284,9 @@ class Mairl:
                               env_steps=state.env_steps + n_steps)
         state, m_dyn = self.update_dynamics(state, k_dyn)
         state, m_disc = self.update_disc(state, k_disc, expert)
+        m_critic = {}
+        if self.critic is not None:
+            state, m_critic = self.update_critic(state, rollout)
         m_diag = self.diagnostics(state, rollout)
         if t.gradient == "sim":
             state, m_apply = self.apply_policy_grad(state, grads)
@@ -254,7 +294,7 @@ class Mairl:
         else:
             state, m_pol = self.update_policy(state, rollout, expert)
         state = state.replace(iteration=state.iteration + 1)
-        metrics = {**m_dyn, **m_disc, **m_pol, **m_diag, "true_reward": jnp.mean(rollout.reward),
+        metrics = {**m_dyn, **m_disc, **m_critic, **m_pol, **m_diag, "true_reward": jnp.mean(rollout.reward),
                    "nonfinite": state.nonfinite, "nonfinite_streak": state.nonfinite_streak}
         return state, metrics
 

@@ -58,6 +58,10 @@ def unit_interval() -> tuple[Predicate, str]:
     return (lambda v: _number(v) and 0 < v <= 1), "a number in (0, 1]"
 
 
+def closed_unit_interval() -> tuple[Predicate, str]:
+    return (lambda v: _number(v) and 0 <= v <= 1), "a number in [0, 1]"
+
+
 def one_of(choices: Callable[[], list[str]] | tuple[str, ...]) -> tuple[Predicate, str]:
     """A string among `choices` (a tuple, or a function giving them: evaluated only when the check runs)."""
     get = choices if callable(choices) else (lambda: list(choices))
@@ -113,6 +117,11 @@ FIELDS: dict[str, tuple[Predicate, Any]] = {
     "dynamics.updates_per_iter": int_at_least(1),
     "dynamics.batch": int_at_least(1),
     "dynamics.seq_len": int_at_least(1),
+    "critic.hidden": int_at_least(1),
+    "critic.depth": int_at_least(0),
+    "critic.lr": positive(),
+    "critic.lam": closed_unit_interval(),
+    "critic.updates_per_iter": int_at_least(1),
     "train.num_envs": int_at_least(1),
     "train.horizon": int_at_least(1),
     "train.iterations": int_at_least(1),
@@ -199,8 +208,18 @@ def _bc_weight_rule(cfg: Config) -> Optional[str]:
     return None
 
 
+def _critic_rule(cfg: Config) -> Optional[str]:
+    if cfg.critic.kind != "none" and (cfg.algo not in ("mairl", "mgail") or cfg.train.gradient == "sim"):
+        return (f"--critic.kind {cfg.critic.kind}: only for --algo mairl / mgail with --train.gradient model or "
+                f"imagined (got {cfg.algo}, {cfg.train.gradient})")
+    if cfg.critic.kind != "none" and cfg.train.gamma >= 1.0:
+        return f"--critic.kind {cfg.critic.kind}: needs --train.gamma below 1 (got {cfg.train.gamma})"
+    return None
+
+
 CROSS_RULES: list[Callable[[Config], Optional[str]]] = [
     _schedule_rule, _buffer_rule, _policy_shares_rule, _log_std_rule, _heads_rule, _reward_map_rule, _bc_weight_rule,
+    _critic_rule,
 ]
 
 

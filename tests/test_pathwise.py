@@ -1,7 +1,10 @@
 """jax.grad through the model-mode scan equals the explicit SVG(inf) backward recursion (with dr/ds')."""
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from jax.flatten_util import ravel_pytree
 
 from mairl_jax.config import DiscConfig, DynamicsConfig, PolicyConfig
@@ -42,15 +45,21 @@ def _setup():
     return policy, dyn, disc, pp, dp, cp, norm, rollout
 
 
-def _scan_grad(policy, dyn, disc, pp, dp, cp, norm, rollout):
-    spec = PathwiseSpec(gamma=GAMMA, entropy_weight=ALPHA)
+def _scan_grad(policy, dyn, disc, pp, dp, cp, norm, rollout, truncation=0, value=None):
+    spec = PathwiseSpec(gamma=GAMMA, entropy_weight=ALPHA, truncation=truncation)
     carry0 = dyn.initial_carry((N,))
-    loss = lambda p: model_objective(network_fns(p, dp, cp, norm, policy, dyn, disc), rollout, norm, carry0, spec)[0]
+
+    def loss(p):
+        fns = dataclasses.replace(network_fns(p, dp, cp, norm, policy, dyn, disc), value=value)
+        return model_objective(fns, rollout, norm, carry0, spec)[0]
+
     return jax.grad(loss)(pp)
 
 
-def _recursion_grad(policy, dyn, disc, pp, dp, cp, norm, rollout, keep_ds_next=True):
-    """Explicit backward recursion for one env at a time, with local Jacobians at the real values."""
+def _recursion_grad(policy, dyn, disc, pp, dp, cp, norm, rollout, keep_ds_next=True, truncation=0, value=None):
+    """Explicit backward recursion for one env at a time, with local Jacobians at the real values. With
+    `truncation` k, dJ/ds is zeroed where the state is reset to the real one (t = k, 2k, ...); with `value`
+    (raw s [do] -> []), gamma^(t+1) V(s_{t+1}) is added after the last step of each segment."""
     theta, unravel = ravel_pytree(pp)
     carry = dyn.initial_carry(())
     pi = lambda s, th, e: policy.act(unravel(th), norm.obs(s), e)[0]
@@ -62,6 +71,9 @@ def _recursion_grad(policy, dyn, disc, pp, dp, cp, norm, rollout, keep_ds_next=T
         lam_next = jnp.zeros(DO)  # dJ/ds_{t+1} through the future
         grad = jnp.zeros_like(theta)
         for t in reversed(range(T)):
+            segment_end = t == T - 1 or (truncation > 0 and (t + 1) % truncation == 0)
+            if segment_end:  # s_{t+1} is the real state again: nothing flows back from the next segment
+                lam_next = jnp.zeros(DO)
             s, e, s2 = rollout.obs[t, n], rollout.eps[t, n], rollout.next_obs[t, n]
             a = pi(s, theta, e)
             w = GAMMA**t
@@ -71,6 +83,8 @@ def _recursion_grad(policy, dyn, disc, pp, dp, cp, norm, rollout, keep_ds_next=T
             r_s, r_a, r_s2 = jax.grad(reward, (0, 1, 2))(s, a, s2)
             if not keep_ds_next:
                 r_s2 = jnp.zeros_like(r_s2)
+            if value is not None and segment_end:  # the bootstrap: d(gamma V(s_{t+1})) / d s_{t+1}
+                r_s2 = r_s2 + GAMMA * jax.grad(value)(s2)
             m = f_s + f_a @ pi_s  # d s_{t+1} / d s_t
             grad = grad + w * (r_a @ pi_th + r_s2 @ f_a @ pi_th - ALPHA * lp_th) + lam_next @ f_a @ pi_th
             lam_next = w * (r_s + r_a @ pi_s + r_s2 @ m - ALPHA * lp_s) + lam_next @ m
@@ -84,6 +98,29 @@ def test_scan_gradient_equals_explicit_recursion():
     rec = _recursion_grad(*args)
     np.testing.assert_allclose(scan, rec, rtol=2e-3, atol=2e-5)
     assert float(jnp.linalg.norm(scan)) > 1e-3
+
+
+def _value_fn():
+    """A smooth nonlinear V(s) of raw states (batched [N, do] -> [N] and single [do] -> [])."""
+    w = jnp.array([0.7, -1.1, 0.4])
+    return lambda s: 3.0 * jnp.tanh(s @ w) + jnp.sum(s**2, -1)
+
+
+@pytest.mark.parametrize("truncation", [0, 2])
+def test_scan_gradient_with_the_critic_equals_explicit_recursion(truncation):
+    # the bootstrap gamma V(s_hat) at each segment end, differentiated through F into that segment's actions
+    args = _setup()
+    scan = ravel_pytree(_scan_grad(*args, truncation=truncation, value=_value_fn()))[0]
+    rec = _recursion_grad(*args, truncation=truncation, value=_value_fn())
+    without = ravel_pytree(_scan_grad(*args, truncation=truncation))[0]
+    np.testing.assert_allclose(scan, rec, rtol=2e-3, atol=2e-5)
+    assert float(jnp.linalg.norm(scan - without)) > 0.05 * float(jnp.linalg.norm(without))
+
+
+def test_truncated_scan_gradient_equals_explicit_recursion():
+    args = _setup()
+    scan = ravel_pytree(_scan_grad(*args, truncation=2))[0]
+    np.testing.assert_allclose(scan, _recursion_grad(*args, truncation=2), rtol=2e-3, atol=2e-5)
 
 
 def test_dropping_the_next_state_reward_term_changes_the_gradient():
