@@ -60,11 +60,20 @@ def _raised(old: Any, new: Any) -> bool:
     return all(numbers) and new > old
 
 
-def check_config(run_dir: str | os.PathLike, config: dict, extendable: tuple[str, ...] = ()) -> dict[str, tuple]:
+def config_defaults(prefix: str = "") -> dict[str, Any]:
+    """{prefix + dotted key: value} of every Config field's dataclass default (JSON values): what a key that a
+    saved config.json predates loads as (config.from_dict)."""
+    return {prefix + k: v for k, v in _flatten(json.loads(json.dumps(to_dict(Config())))).items()}
+
+
+def check_config(run_dir: str | os.PathLike, config: dict, extendable: tuple[str, ...] = (),
+                 missing_as: Optional[dict] = None) -> dict[str, tuple]:
     """Raise ConfigMismatchError if run_dir/config.json differs from `config`, except for raised `extendable` keys.
 
     Both sides are compared after a JSON round trip (so tuples equal lists);
-    the message lists every differing dotted key as ``old -> new``. A missing
+    the message lists every differing dotted key as ``old -> new``. A key the
+    saved file lacks counts as its value in `missing_as` ({dotted key: value}, e.g.
+    config_defaults(): fields added after the run was made). A missing
     config.json passes. Returns {dotted key: (old, new)} of the extendable keys
     whose value `config` raises (nothing else may differ then).
     """
@@ -80,7 +89,7 @@ def check_config(run_dir: str | os.PathLike, config: dict, extendable: tuple[str
     current = json.loads(json.dumps(config))
     if saved == current:
         return {}
-    old = _flatten(saved) if isinstance(saved, dict) else {"": saved}
+    old = {**(missing_as or {}), **(_flatten(saved) if isinstance(saved, dict) else {"": saved})}
     new = _flatten(current)
     changed = {key: (old.get(key, _MISSING), new.get(key, _MISSING)) for key in old.keys() | new.keys()
                if old.get(key, _MISSING) != new.get(key, _MISSING)}
@@ -93,16 +102,17 @@ def check_config(run_dir: str | os.PathLike, config: dict, extendable: tuple[str
 
 
 def prepare_dir(run_dir, record: dict, force_new: bool, outputs=("metrics.jsonl", "summary.json"),
-                write: bool = True, extendable: tuple[str, ...] = ()) -> Path:
+                write: bool = True, extendable: tuple[str, ...] = (), missing_as: Optional[dict] = None) -> Path:
     """Creates run_dir; refuses a changed `record` (config.json) unless force_new, which clears the old run, or
-    the change only raises `extendable` keys (then the run is extended: config.json takes the new values)."""
+    the change only raises `extendable` keys (then the run is extended: config.json takes the new values).
+    missing_as: see check_config."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     if force_new:
         shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)
         for name in (_CONFIG, *outputs):
             (run_dir / name).unlink(missing_ok=True)
-    raised = check_config(run_dir, record, extendable)
+    raised = check_config(run_dir, record, extendable, missing_as)
     if raised:
         what = ", ".join(f"{key} {old} -> {new}" for key, (old, new) in sorted(raised.items()))
         print(f"extending the run in {run_dir}: {what} (continuing from its last checkpoint)", flush=True)
@@ -118,7 +128,7 @@ def run_record(cfg: Config) -> dict:
 
 def prepare_run_dir(cfg: Config) -> Path:
     """The run dir of one run (config.json = run_record); a raised train.iterations extends it; see prepare_dir."""
-    return prepare_dir(cfg.run_dir, run_record(cfg), cfg.force_new, extendable=EXTENDABLE)
+    return prepare_dir(cfg.run_dir, run_record(cfg), cfg.force_new, extendable=EXTENDABLE, missing_as=config_defaults())
 
 
 def finished_summary(cfg: Config) -> Optional[dict]:
@@ -128,7 +138,7 @@ def finished_summary(cfg: Config) -> Optional[dict]:
     if cfg.force_new or not (run_dir / "summary.json").is_file():
         return None
     try:
-        check_config(run_dir, run_record(cfg))
+        check_config(run_dir, run_record(cfg), missing_as=config_defaults())
         summary = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
     except (ConfigMismatchError, OSError, ValueError):
         return None  # the run itself reports what is wrong

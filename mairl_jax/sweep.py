@@ -122,14 +122,14 @@ def prepare_point_dir(cfg, args: SweepArgs, point: GridPoint, num_computed: int,
     import jax
 
     from mairl_jax.config import to_dict
-    from mairl_jax.rundir import prepare_dir
+    from mairl_jax.rundir import config_defaults, prepare_dir
 
     as_dict = to_dict(dataclasses.replace(cfg, force_new=False))
     as_dict.pop("seed")
     record = {"sweep": {"seeds": args.seeds, "computed_seeds": num_computed,
                         "grid_point": dict(point.overrides)}, "config": as_dict}
     return prepare_dir(cfg.run_dir, record, cfg.force_new and not multi, ("sweep.json", "learning_curves.png"),
-                       write=jax.process_index() == 0)
+                       write=jax.process_index() == 0, missing_as=config_defaults("config."))
 
 
 def _devices(args: SweepArgs, multi: bool) -> list:

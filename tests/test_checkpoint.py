@@ -410,6 +410,25 @@ def test_check_config_reports_every_changed_key(tmp_path):
     ]
 
 
+def test_check_config_counts_a_key_the_file_predates_as_its_default(tmp_path):
+    write_config(tmp_path, CONFIG)
+    check_config(tmp_path, {**CONFIG, "critic": {"kind": "none"}}, missing_as={"critic.kind": "none"})
+    with pytest.raises(ConfigMismatchError, match="critic.kind: none -> td_lambda"):
+        check_config(tmp_path, {**CONFIG, "critic": {"kind": "td_lambda"}}, missing_as={"critic.kind": "none"})
+
+
+def test_a_run_dir_made_before_the_critic_section_is_taken_as_the_same_config(tmp_path):
+    from mairl_jax.config import preset_config
+    from mairl_jax.rundir import prepare_run_dir, run_record
+
+    cfg = preset_config("gridworld", "tiny", run_dir=str(tmp_path))
+    old = run_record(cfg)
+    del old["critic"]
+    write_config(tmp_path, old)
+    prepare_run_dir(cfg)  # no ConfigMismatchError
+    assert "critic" in json.loads((tmp_path / "config.json").read_text())
+
+
 def test_zero_size_leaves_round_trip(tmp_path):
     # brax states hold empty arrays (e.g. pipeline_state.act [N, 0]); Orbax alone refuses to save them.
     from mairl_jax.checkpoint import CheckpointStore
