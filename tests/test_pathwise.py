@@ -117,12 +117,6 @@ def test_scan_gradient_with_the_critic_equals_explicit_recursion(truncation):
     assert float(jnp.linalg.norm(scan - without)) > 0.05 * float(jnp.linalg.norm(without))
 
 
-def test_truncated_scan_gradient_equals_explicit_recursion():
-    args = _setup()
-    scan = ravel_pytree(_scan_grad(*args, truncation=2))[0]
-    np.testing.assert_allclose(scan, _recursion_grad(*args, truncation=2), rtol=2e-3, atol=2e-5)
-
-
 def test_dropping_the_next_state_reward_term_changes_the_gradient():
     # The paper's written recursion omits dr/ds' (F_s + F_a pi_s); our scan keeps it, and it matters.
     args = _setup()

@@ -21,6 +21,7 @@ from typing import NamedTuple
 
 import pytest
 
+from conftest import SLOW
 from mairl_jax import cli, sweep
 
 ITERATIONS, CHUNK = 20, 5
@@ -101,11 +102,14 @@ def reference(tmp_path_factory):
     return get
 
 
-CASES = [(algo, case) for algo in ALGO_ARGS for case in ("sigterm", "budget", "nonfinite")
-         if case != "nonfinite" or algo in GUARDED]
+# Slow-only (MAIRL_SLOW_TESTS=1), for the CI budget: the cases whose harness another case already runs through
+# the same code (mgail: trainer.Mairl with another D; gail / gan_gcl: adversarial_ppo's harness as airl's).
+SLOW_CASES = {("mgail", "sigterm"), ("mgail", "nonfinite"), ("gail", "sigterm"), ("gan_gcl", "sigterm")}
+CASES = [pytest.param(algo, case, id=f"{algo}-{case}", marks=[SLOW] if (algo, case) in SLOW_CASES else [])
+         for algo in ALGO_ARGS for case in ("sigterm", "budget", "nonfinite") if case != "nonfinite" or algo in GUARDED]
 
 
-@pytest.mark.parametrize("algo,case", CASES, ids=[f"{a}-{c}" for a, c in CASES])
+@pytest.mark.parametrize("algo,case", CASES)
 def test_interrupt_budget_and_halt_through_the_host_loop(algo, case, reference, tmp_path):
     run_dir = tmp_path / "run"
     if case == "sigterm":

@@ -116,6 +116,7 @@ def test_running_mean_std():
     np.testing.assert_allclose(rms.var, x.var(0), rtol=1e-3)
 
 
+@SLOW  # 66 s of the CI budget: the whole expert script (PPO, MJX recording, meta); its pieces are tested above
 def test_tiny_end_to_end(tmp_path):
     from mairl_jax import data
 
