@@ -198,6 +198,8 @@ def env_table(env: str, records: list[dict], meta: dict) -> str:
               "(docs/RESULTS.md, UR5)" for r in records if r.get("algo") in VARIANTS]
     notes += [f"- {r['method']}: not rerun, the record of an earlier run kept from {r['kept_from']}"
               for r in records if "kept_from" in r]
+    notes += [f"- {r['method']}: seeds {', '.join(map(str, r['kept_seeds']['seeds']))} of the same command kept from "
+              f"{r['kept_seeds']['from']}" for r in records if "kept_seeds" in r]
     provenance = [(r["method"], *demos_provenance(env, r)) for r in records]
     notes += [f"- {m}: {n} of its runs trained on other demonstrations than the shipped ones" for m, n, _ in provenance
               if n]
@@ -282,9 +284,25 @@ def parse_args(argv=None) -> argparse.Namespace:
     return args
 
 
+def _flags_without_run_dir(cmd: str) -> list[str]:
+    words = shlex.split(cmd)
+    i = words.index("--run-dir") if "--run-dir" in words else len(words)
+    return words[:i] + words[i + 2:]
+
+
+def kept_seeds(kept: dict, cmd: str, have: list) -> list[tuple[int, dict]]:
+    """[(seed, summary-like dict)] of a kept record's seeds that `have` lacks, when the kept runs were made with
+    the same command as `cmd` up to the run directory (else none: other flags are another experiment)."""
+    if _flags_without_run_dir(kept["command"]) != _flags_without_run_dir(cmd):
+        return []
+    per_seed = kept["per_seed"]
+    return [(seed, {k: v[i] for k, v in per_seed.items()}) for i, seed in enumerate(kept["seeds"]) if seed not in have]
+
+
 def records_from_runs(args) -> list[dict]:
     """The records of --plot-only: every (env, method)'s finished runs' summary.json; a row without any, from
-    --keep's file if it has that row (with `kept_from`: that file and its commit)."""
+    --keep's file if it has that row (with `kept_from`: that file and its commit); a row with runs takes the seeds
+    it lacks from --keep's row where that row's command is the same (`kept_seeds`)."""
     old = json.loads(Path(args.keep).read_text()) if args.keep else {"records": [], "commit": ""}
     # a row --keep's file itself kept names the file and commit it first came from
     kept = {(r["env"], r["method"]): {**r, "kept_from": r.get("kept_from") or f"{args.keep} (commit {old['commit'][:10]})"}
@@ -305,7 +323,14 @@ def records_from_runs(args) -> list[dict]:
                 cmd = shlex.join(["python", "-m", "mairl_jax.cli", "--env", env, "--algo", VARIANTS.get(a, (a,))[0],
                                   "--reward-input", ri, "--seed", "{seed}", "--run-dir", str(run),
                                   *flags_of_run(env, a, ri, found[0][1])])
-            records.append(aggregate(env, a, ri, sums, [s for s, _ in found], cmd, []))
+            seeds = [seed for seed, _ in found]
+            extra = kept_seeds(kept[(env, label(a, ri))], cmd, seeds) if (env, label(a, ri)) in kept else []
+            pairs = sorted([*zip(seeds, sums), *extra], key=lambda p: p[0])
+            record = aggregate(env, a, ri, [p[1] for p in pairs], [p[0] for p in pairs], cmd, [])
+            if extra:
+                record["kept_seeds"] = {"seeds": [p[0] for p in extra],
+                                        "from": kept[(env, label(a, ri))]["kept_from"]}
+            records.append(record)
     return records
 
 

@@ -231,6 +231,38 @@ def test_table3_plot_only_keeps_earlier_rows_only_where_nothing_was_rerun(tmp_pa
     assert rows["MGAIL(s,a)"]["kept_from"] == "first.json (commit fedcba9876)"
 
 
+def test_table3_plot_only_adds_the_kept_seeds_of_the_same_command(tmp_path):
+    from experiments import table2_mujoco as t2
+    from experiments import table3_ur5 as t3
+    from mairl_jax import cli
+    from mairl_jax.config import to_dict
+
+    run = t2.run_dir(tmp_path / "runs", "ur5_reach", "gail", "s,a", 1)
+    run.mkdir(parents=True)
+    (run / "summary.json").write_text(json.dumps({"return_mean": 0.6, "return_mean_action": 0.7, "wall_s": 2.0,
+                                                  "env_steps": 16}))
+    made = cli.parse(["--env", "ur5_reach", "--algo", "gail", "--reward-input", "s,a", "--preset", "cpu", "--seed", "1",
+                      "--train.max-minutes", "9"])
+    (run / "config.json").write_text(json.dumps(to_dict(made)))
+    args = ["--envs", "ur5_reach", "--seeds", "3", "--only", "gail", "--plot-only", "--runs-dir", str(tmp_path / "runs")]
+    fresh_cmd = [r for r in t3.records_from_runs(t3.parse_args(args)) if "algo" in r][0]["command"]
+    same = fresh_cmd.replace(str(t2._rel(run.parent)), "elsewhere/ur5_reach")  # another runs dir, same flags
+    for cmd, merged in ((same, True), (fresh_cmd.replace("max-minutes 9.0", "max-minutes 5.0"), False)):
+        old = {"commit": "0123456789abc", "records": [t3.aggregate(
+            "ur5_reach", "gail", "s,a", [{"return_mean": v, "return_mean_action": v, "wall_s": 1.0, "env_steps": 8}
+                                        for v in (0.2, 0.4)], [0, 1], cmd, [])]}
+        (tmp_path / "old.json").write_text(json.dumps(old))
+        row = [r for r in t3.records_from_runs(t3.parse_args([*args, "--keep", str(tmp_path / "old.json")]))
+               if "algo" in r][0]
+        if merged:  # seed 0 from the kept row; seed 1 from the run (the kept seed 1 is not used)
+            assert row["seeds"] == [0, 1] and row["per_seed"]["return_mean"] == [0.2, 0.6], row
+            assert row["kept_seeds"]["seeds"] == [0] and "0123456789" in row["kept_seeds"]["from"]
+            meta = {"eval_episodes": 100, "seeds": [0, 1, 2], "commit": "abc", "device": "cpu"}
+            assert "GAIL(s,a): seeds 0 of the same command kept from" in t3.env_table("ur5_reach", [row], meta)
+        else:
+            assert row["seeds"] == [1] and "kept_seeds" not in row, row
+
+
 def test_table3_reuse_reads_finished_runs_back_instead_of_rerunning(tmp_path, monkeypatch):
     from experiments import table2_mujoco as t2
     from experiments import table3_ur5 as t3
