@@ -2,7 +2,7 @@
 
     python -m experiments.table3_ur5 [--envs ur5_reach,ur5_grasp] [--seeds 5] [--only mairl,bc]
         [--iterations N] [--budget MINUTES] [--eval-episodes 100] [--preset cpu|paper|tiny] [--reuse]
-        [--keep EARLIER_TABLE3_JSON]
+        [--keep EARLIER_TABLE3_JSON] [--keep-figures]
         [--runs-dir runs/table3] [--out docs/results/table3.json] [--plot-only] [--dry-run] [-- EXTRA CLI FLAGS]
 
 Each (env, method, seed) is one `python -m mairl_jax.cli --env ENV --algo A --reward-input R --seed S
@@ -20,6 +20,8 @@ numbers beside ours), table3_curves_ENV.png (success over env steps: stochastic-
 mean and min-max band over seeds) and, per env, rollout_ENV_{mairl,bc}_{success,failure}.html: mean-action
 episodes of the first seed's MAIRL(s,a) and BC policies (experiments/ur5_rollouts.py, mairl_jax.actor.load; the
 first successful and the first failed of 64 test episodes; missing where that policy never / always succeeds).
+`--plot-only --keep OLD.json` rebuilds the tables from the runs in --runs-dir, rows and seeds without a run there
+taken from OLD.json; `--keep-figures` then leaves the figures (drawn from runs) as they are.
 """
 from __future__ import annotations
 
@@ -238,7 +240,7 @@ def write_outputs(records: list[dict], args) -> str:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({**meta, "records": records}, indent=2) + "\n")
-    for env in args.envs:
+    for env in args.envs if not args.keep_figures else []:
         learning_curves(env, args, out.with_name(f"table3_curves_{env}.png"))
         for a, ri in [m for m in (("mairl", "s,a"), ("mairl_bc", "s,a"), ("bc", "s")) if m in args.methods][
                 : args.rollouts]:
@@ -267,6 +269,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                    "method) rows without a finished run in --runs-dir (marked `kept_from`)")
     p.add_argument("--reuse", action="store_true", help="read back the runs whose summary.json names the "
                    "shipped demonstrations (demos_digest) instead of rerunning them (add seeds to a table)")
+    p.add_argument("--keep-figures", action="store_true", help="--plot-only: leave the learning-curve and rollout "
+                   "figures as they are (the runs behind some rows are not in --runs-dir); json and markdown only")
     p.add_argument("--dry-run", action="store_true", help="print the commands and exit")
     p.add_argument("--rollouts", type=int, default=3, help="rollout html of the first N of MAIRL(s,a), "
                    "MAIRL(s,a)+BC, BC (0: none)")

@@ -261,6 +261,10 @@ def test_table3_plot_only_adds_the_kept_seeds_of_the_same_command(tmp_path):
             assert "GAIL(s,a): seeds 0 of the same command kept from" in t3.env_table("ur5_reach", [row], meta)
         else:
             assert row["seeds"] == [1] and "kept_seeds" not in row, row
+    out = tmp_path / "out" / "table3.json"
+    plot_args = t3.parse_args([*args, "--out", str(out), "--keep-figures"])
+    t3.write_outputs(t3.records_from_runs(plot_args), plot_args)
+    assert sorted(p.name for p in out.parent.iterdir()) == ["table3.json", "table3.md"]  # no figure redrawn
 
 
 def test_table3_reuse_reads_finished_runs_back_instead_of_rerunning(tmp_path, monkeypatch):
