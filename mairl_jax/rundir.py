@@ -89,8 +89,9 @@ def check_config(run_dir: str | os.PathLike, config: dict, extendable: tuple[str
     current = json.loads(json.dumps(config))
     if saved == current:
         return {}
-    old = {**(missing_as or {}), **(_flatten(saved) if isinstance(saved, dict) else {"": saved})}
     new = _flatten(current)
+    defaults = {key: value for key, value in (missing_as or {}).items() if key in new}  # not keys the record omits
+    old = {**defaults, **(_flatten(saved) if isinstance(saved, dict) else {"": saved})}
     changed = {key: (old.get(key, _MISSING), new.get(key, _MISSING)) for key in old.keys() | new.keys()
                if old.get(key, _MISSING) != new.get(key, _MISSING)}
     if all(key in extendable and _raised(*values) for key, values in changed.items()):

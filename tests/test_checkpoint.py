@@ -415,6 +415,9 @@ def test_check_config_counts_a_key_the_file_predates_as_its_default(tmp_path):
     check_config(tmp_path, {**CONFIG, "critic": {"kind": "none"}}, missing_as={"critic.kind": "none"})
     with pytest.raises(ConfigMismatchError, match="critic.kind: none -> td_lambda"):
         check_config(tmp_path, {**CONFIG, "critic": {"kind": "td_lambda"}}, missing_as={"critic.kind": "none"})
+    # a default for a key the record itself leaves out (a sweep's record has no seed) is no change either
+    raised = check_config(tmp_path, {**CONFIG, "lr": 1e-3}, ("lr",), missing_as={"seed_of_the_record": 0})
+    assert raised == {"lr": (3e-4, 1e-3)}
 
 
 def test_a_run_dir_made_before_the_critic_section_is_taken_as_the_same_config(tmp_path):
