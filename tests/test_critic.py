@@ -113,7 +113,7 @@ def test_a_state_with_the_critic_round_trips_a_checkpoint(trained, tmp_path):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
-def test_off_by_default_and_its_state_has_no_critic():
+def test_off_by_default():
     cfg = preset_config("halfcheetah", "cpu")
     assert cfg.critic.kind == "none" and Mairl(cfg, None).critic is None
 
