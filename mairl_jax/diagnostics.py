@@ -9,7 +9,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from mairl_jax.discriminator import generator_reward
+from mairl_jax.discriminator import rollout_rewards
 from mairl_jax.normalizer import Normalizer
 from mairl_jax.types import Rollout
 
@@ -24,8 +24,7 @@ def pearson(x: jax.Array, y: jax.Array) -> jax.Array:
 
 def reward_tracking(disc, disc_params, norm: Normalizer, rollout: Rollout, entropy_weight: float) -> dict:
     """Correlation with the true env reward [T, N] of r_hat (what the policy maximises) and of D's f alone."""
-    f = disc.f(disc_params, norm.obs(rollout.obs), norm.act(rollout.act), norm.obs(rollout.next_obs), rollout.term)
-    r_hat = generator_reward(f, rollout.logp, entropy_weight)
+    f, r_hat = rollout_rewards(disc, disc_params, norm, rollout, entropy_weight)
     return {"r_hat_corr": pearson(r_hat, rollout.reward), "f_corr": pearson(f, rollout.reward),
             "policy_entropy": -jnp.mean(rollout.logp)}
 

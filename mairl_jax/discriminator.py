@@ -71,6 +71,12 @@ def generator_reward(f: jax.Array, logp: jax.Array, entropy_weight: float) -> ja
     return f - entropy_weight * logp
 
 
+def rollout_rewards(disc, disc_params, norm, rollout, entropy_weight: float) -> tuple[jax.Array, jax.Array]:
+    """(f, r_hat) [T, N] of a collected rollout [T, N] under D's current parameters and the rollout's log pi."""
+    f = disc.f(disc_params, norm.obs(rollout.obs), norm.act(rollout.act), norm.obs(rollout.next_obs), rollout.term)
+    return f, generator_reward(f, rollout.logp, entropy_weight)
+
+
 def perturb(key: jax.Array, batch, norm, noise: float):
     """D's input noise: batch (Transitions [B]) with N(0, noise^2) added to obs, act and next_obs in normalised
     units (noise * the expert std in raw units); noise = 0 returns the batch unchanged."""

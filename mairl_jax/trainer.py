@@ -23,8 +23,8 @@ from mairl_jax import normalizer
 from mairl_jax.config import Config
 from mairl_jax.critic import Critic, lambda_returns
 from mairl_jax.data import sample as sample_expert
-from mairl_jax.discriminator import (AirlDiscriminator, bce_loss, below_max_accuracy, disc_metrics, generator_reward,
-                                    input_grad_penalty, logit, perturb)
+from mairl_jax.discriminator import (AirlDiscriminator, bce_loss, below_max_accuracy, disc_metrics, input_grad_penalty,
+                                    logit, perturb, rollout_rewards)
 from mairl_jax.dynamics import DynamicsModel
 from mairl_jax.optim import guarded_step
 from mairl_jax.policy import Policy
@@ -194,15 +194,13 @@ class Mairl:
     def update_critic(self, state: TrainState, rollout: Rollout):
         """Fits V to the TD(lambda) targets of r_hat (current D, the rollout's log pi) on rollout [T, N].
         Returns (state, metrics)."""
-        t, critic = self.cfg.train, self.critic
-        fns = self.replay_fns(state, state.policy_params)
-        flat = lambda x: x.reshape(-1, *x.shape[2:])
-        f = fns.f(flat(rollout.obs), flat(rollout.act), flat(rollout.next_obs), flat(rollout.term))
-        r_hat = generator_reward(f.reshape(rollout.term.shape), rollout.logp, t.entropy_weight)
-        next_v = fns.value(flat(rollout.next_obs)).reshape(rollout.term.shape)
+        t, critic, norm = self.cfg.train, self.critic, state.norm
+        _, r_hat = rollout_rewards(self.disc, state.disc_params, norm, rollout, t.entropy_weight)
+        next_v = critic.value(state.critic_params, norm.obs(rollout.next_obs))  # on one-hot cells: the replay's table
         done = jnp.maximum(rollout.term, rollout.trunc)
         targets = sg(lambda_returns(r_hat, next_v, rollout.term, done, t.gamma, self.cfg.critic.lam))
-        params, opt, loss = critic.fit(state.critic_params, state.critic_opt, state.norm.obs(flat(rollout.obs)),
+        flat = lambda x: x.reshape(-1, *x.shape[2:])
+        params, opt, loss = critic.fit(state.critic_params, state.critic_opt, norm.obs(flat(rollout.obs)),
                                        flat(targets))
         return state.replace(critic_params=params, critic_opt=opt), {
             "critic_loss": loss, "critic_target": jnp.mean(targets), "critic_value": jnp.mean(next_v)}
