@@ -56,6 +56,12 @@ class PolicyConfig:
     """MAIRL / MGAIL (model / imagined gradients): lambda of a behavioural-cloning term in the policy loss,
     -J + lambda * T * NLL(expert actions | expert states) on bc_batch expert transitions per update, so lambda
     weighs an expert action's log-likelihood like one step's reward (0 = off, the paper's pure MAIRL)."""
+    expert_term_weight: float = 0.0
+    """MAIRL (model / imagined gradients): weight w of the generator's side of AIRL's game on EXPERT transitions,
+    -J + w * T * mean softplus(f - log pi(a_E | s_E)) on bc_batch expert transitions per update (= -log(1 - D_E),
+    the non-saturating form). D's logit contains log pi, so D can tell a confident policy from a deterministic
+    expert by pi(a_E) alone, which J (policy samples only) never raises; this term does, weighted by D_E.
+    1 = the game's own weight (one step's reward); 0 = off, the paper's MAIRL."""
 
 
 @dataclasses.dataclass(frozen=True)

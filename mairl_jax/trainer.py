@@ -35,23 +35,23 @@ from mairl_jax.types import Rollout, Transitions
 sg = jax.lax.stop_gradient
 
 
+def airl_logits(disc_params, disc: AirlDiscriminator, policy: Policy, policy_params, norm, batch: Transitions):
+    """D's logits f(s, a, s') - log pi(a | s) on transitions [B]: [B]."""
+    obs_n = norm.obs(batch.obs)
+    f = disc.f(disc_params, obs_n, norm.act(batch.act), norm.obs(batch.next_obs), batch.term)
+    return logit(f, policy.log_prob(policy_params, obs_n, batch.act))
+
+
 def disc_loss(disc_params, disc: AirlDiscriminator, policy: Policy, policy_params, norm, pol: Transitions,
               exp: Transitions):
     """AIRL BCE on B policy [B] and B expert [B] transitions; log pi of both under the current policy (no grad),
     plus disc.cfg.grad_penalty times the R1 penalty of f on the expert inputs."""
-    def f_of(b):
-        return lambda o, a, o2: disc.f(disc_params, o, a, o2, b.term)
-
-    def logits(b):
-        obs_n, act_n = norm.obs(b.obs), norm.act(b.act)
-        logp = sg(policy.log_prob(policy_params, obs_n, b.act))
-        return logit(f_of(b)(obs_n, act_n, norm.obs(b.next_obs)), logp)
-
-    l_exp, l_pol = logits(exp), logits(pol)
+    l_exp, l_pol = (airl_logits(disc_params, disc, policy, sg(policy_params), norm, b) for b in (exp, pol))
     loss = bce_loss(l_exp, l_pol)
     if disc.cfg.grad_penalty > 0:
         loss = loss + disc.cfg.grad_penalty * input_grad_penalty(
-            f_of(exp), norm.obs(exp.obs), norm.act(exp.act), norm.obs(exp.next_obs))
+            lambda o, a, o2: disc.f(disc_params, o, a, o2, exp.term), norm.obs(exp.obs), norm.act(exp.act),
+            norm.obs(exp.next_obs))
     return loss, disc_metrics(loss, l_exp, l_pol)
 
 
@@ -205,9 +205,31 @@ class Mairl:
         return state.replace(critic_params=params, critic_opt=opt), {
             "critic_loss": loss, "critic_target": jnp.mean(targets), "critic_value": jnp.mean(next_v)}
 
+    @property
+    def uses_expert_batch(self) -> bool:
+        """Whether the policy loss has expert-side terms (policy.bc_weight, policy.expert_term_weight)."""
+        return self.cfg.policy.bc_weight > 0 or self.cfg.policy.expert_term_weight > 0
+
+    def expert_side_loss(self, state: TrainState, policy_params, batch: Transitions):
+        """The policy loss's terms on expert transitions [B], per step: bc_weight * NLL(a_E | s_E) +
+        expert_term_weight * mean softplus(l_E), l_E = f - log pi(a_E | s_E) D's logit under the current D.
+        softplus(l_E) = -log(1 - D(s_E, a_E)): the generator's non-saturating side of AIRL's game on expert data
+        (D contains pi); its gradient is D_E * grad NLL, BC weighted by how surely D tells the expert apart.
+        Returns (loss [], metrics)."""
+        pc, m = self.cfg.policy, {}
+        loss = jnp.float32(0.0)
+        if pc.bc_weight > 0:
+            nll, m = cloning.bc_loss(policy_params, self.policy, state.norm, batch)
+            loss = loss + pc.bc_weight * nll
+        if pc.expert_term_weight > 0:
+            l_exp = airl_logits(state.disc_params, self.disc, self.policy, policy_params, state.norm, batch)
+            term = jnp.mean(jax.nn.softplus(l_exp))
+            loss, m = loss + pc.expert_term_weight * term, {**m, "expert_term": term}
+        return loss, m
+
     def policy_grad(self, state: TrainState, rollout: Rollout, expert_batch: Transitions | None = None):
-        """Gradient of -J (model / imagined modes) w.r.t. the policy, plus policy.bc_weight * T * the BC NLL of
-        expert_batch [B] when given. Returns (grads, metrics)."""
+        """Gradient of -J (model / imagined modes) w.r.t. the policy, plus T * expert_side_loss of expert_batch [B]
+        when given (T steps of J, so a weight of 1 counts like one step's reward). Returns (grads, metrics)."""
         carry0 = self.dynamics.initial_carry(rollout.obs.shape[1:2])
 
         def loss_fn(p):
@@ -215,8 +237,8 @@ class Mairl:
             obj, m = model_objective(fns, rollout, state.norm, carry0, self.pathwise)
             if expert_batch is None:
                 return -obj, m
-            nll, m_bc = cloning.bc_loss(p, self.policy, state.norm, expert_batch)
-            return -obj + self.cfg.policy.bc_weight * rollout.obs.shape[0] * nll, {**m, **m_bc}
+            side, m_side = self.expert_side_loss(state, p, expert_batch)
+            return -obj + rollout.obs.shape[0] * side, {**m, **m_side}
 
         (loss, m), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.policy_params)
         return grads, {**m, "policy_loss": loss}
@@ -238,7 +260,7 @@ class Mairl:
 
     def update_policy(self, state: TrainState, rollout: Rollout, expert: Transitions):
         """cfg.policy.updates_per_iter pathwise updates (model / imagined modes), each on its own share of the
-        rollout's envs [T, N / U] (and, with policy.bc_weight, its own bc_batch expert transitions).
+        rollout's envs [T, N / U] (and, with expert-side terms, its own bc_batch expert transitions).
         Returns (state, metrics averaged over the updates)."""
         pc = self.cfg.policy
         u = pc.updates_per_iter
@@ -248,7 +270,7 @@ class Mairl:
 
         def one(state, xs):
             share, k = xs
-            batch = sample_expert(k, expert, pc.bc_batch) if pc.bc_weight > 0 else None
+            batch = sample_expert(k, expert, pc.bc_batch) if self.uses_expert_batch else None
             grads, m_pol = self.policy_grad(state, share, batch)
             state, m_apply = self.apply_policy_grad(state, grads)
             return state, {**m_pol, **m_apply}

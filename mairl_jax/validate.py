@@ -94,6 +94,7 @@ FIELDS: dict[str, tuple[Predicate, Any]] = {
     "policy.depth": int_at_least(0),
     "policy.bc_init_steps": int_at_least(0),
     "policy.bc_weight": non_negative(" (0 = off)"),
+    "policy.expert_term_weight": non_negative(" (0 = off)"),
     "policy.lr": positive(),
     "policy.init_log_std": finite(),
     "policy.min_log_std": finite(),
@@ -208,6 +209,13 @@ def _bc_weight_rule(cfg: Config) -> Optional[str]:
     return None
 
 
+def _expert_term_rule(cfg: Config) -> Optional[str]:
+    if cfg.policy.expert_term_weight > 0 and (cfg.algo != "mairl" or cfg.train.gradient == "sim"):
+        return (f"--policy.expert-term-weight {cfg.policy.expert_term_weight}: only for --algo mairl (AIRL's D) "
+                f"with --train.gradient model or imagined (got {cfg.algo}, {cfg.train.gradient})")
+    return None
+
+
 def _critic_rule(cfg: Config) -> Optional[str]:
     if cfg.critic.kind != "none" and (cfg.algo not in ("mairl", "mgail") or cfg.train.gradient == "sim"):
         return (f"--critic.kind {cfg.critic.kind}: only for --algo mairl / mgail with --train.gradient model or "
@@ -219,7 +227,7 @@ def _critic_rule(cfg: Config) -> Optional[str]:
 
 CROSS_RULES: list[Callable[[Config], Optional[str]]] = [
     _schedule_rule, _buffer_rule, _policy_shares_rule, _log_std_rule, _heads_rule, _reward_map_rule, _bc_weight_rule,
-    _critic_rule,
+    _expert_term_rule, _critic_rule,
 ]
 
 

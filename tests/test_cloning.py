@@ -11,13 +11,14 @@ from mairl_jax.cloning import bc_loss
 from mairl_jax.config import preset_config
 from mairl_jax.rollout import collect
 from mairl_jax.validate import check_config
-from mairl_jax.trainer import Mairl
+from mairl_jax.trainer import Mairl, airl_logits
 
 
-def _init(bc_steps: int, bc_weight: float = 0.0):
+def _init(bc_steps: int, bc_weight: float = 0.0, expert_term_weight: float = 0.0):
     cfg = preset_config("pointmass", "tiny", reward_input="s,a")
     cfg = dataclasses.replace(cfg, policy=dataclasses.replace(cfg.policy, bc_init_steps=bc_steps, bc_batch=64,
-                                                              bc_weight=bc_weight))
+                                                              bc_weight=bc_weight,
+                                                              expert_term_weight=expert_term_weight))
     env = registry.make("pointmass")
     expert = data.to_transitions(env.generate_demos(0, 4))
     algo = Mairl(cfg, env)
@@ -70,6 +71,53 @@ def test_bc_weight_in_training_and_its_validation():
         assert str(e).startswith("--policy.bc-weight 1.0: only for --algo mairl / mgail")
     else:
         raise AssertionError("bc_weight with gail passed validation")
+
+
+def test_expert_term_is_D_weighted_bc_under_the_current_D():
+    """policy.expert_term_weight w: the gradient is the pathwise one plus w * T * grad mean softplus(l_E), and that
+    equals w * T * mean(D_E * grad NLL(a_E | s_E)) with D_E = sigmoid(f - log pi) of the CURRENT D (not its EMA)."""
+    w = 0.7
+    algo, state, expert = _init(0, expert_term_weight=w)
+    # a D that is not at its init (where f is ~0 everywhere), and an EMA that differs from it
+    state = state.replace(disc_params=jax.tree.map(lambda x: x + 0.3, state.disc_params))
+    _, rollout = collect(algo.env, algo.policy, state.norm, state.policy_params, state.env_state,
+                         jax.random.PRNGKey(1), algo.cfg.train.horizon)
+    batch = data.sample(jax.random.PRNGKey(2), expert, 64)
+    g_pathwise, _ = algo.policy_grad(state, rollout)
+    g_both, m = algo.policy_grad(state, rollout, batch)
+
+    def weighted_nll(p):
+        d_e = jax.nn.sigmoid(airl_logits(state.disc_params, algo.disc, algo.policy, state.policy_params, state.norm,
+                                         batch))
+        return -jnp.mean(d_e * algo.policy.log_prob(p, state.norm.obs(batch.obs), batch.act))
+
+    g_weighted = jax.grad(weighted_nll)(state.policy_params)
+    t = rollout.obs.shape[0]
+    for both, pw, g_e in zip(*(jax.tree.leaves(g) for g in (g_both, g_pathwise, g_weighted))):
+        np.testing.assert_allclose(both, pw + w * t * g_e, rtol=1e-4, atol=1e-5)
+    assert float(optax_norm(g_weighted)) > 0 and float(m["expert_term"]) > 0 and "bc_nll" not in m
+
+
+def test_expert_term_raises_the_expert_likelihood_and_its_validation():
+    """A few policy updates with the expert term alone (no D updates in between) lower NLL(a_E | s_E); the term is
+    refused for algorithms whose D has no log pi in its logit."""
+    algo, state, expert = _init(0, expert_term_weight=1.0)
+    nll = lambda st: float(bc_loss(st.policy_params, algo.policy, st.norm, expert)[0])
+    step = jax.jit(lambda st, b: algo.apply_policy_grad(st, jax.grad(
+        lambda p: algo.expert_side_loss(st, p, b)[0])(st.policy_params))[0])
+    moved = state.replace(iteration=jnp.int32(algo.cfg.train.warmup_iters))
+    for i in range(20):
+        moved = step(moved, data.sample(jax.random.PRNGKey(i), expert, 64))
+    assert nll(moved) < nll(state) - 0.2, (nll(moved), nll(state))
+    _, m = jax.jit(algo.update)(state, expert)
+    assert np.isfinite(float(m["expert_term"])) and np.isfinite(float(m["policy_loss"]))
+    for other in ("mgail", "gail"):
+        try:
+            check_config(dataclasses.replace(algo.cfg, algo=other))
+        except ValueError as e:
+            assert str(e).startswith("--policy.expert-term-weight 1.0: only for --algo mairl"), str(e)
+        else:
+            raise AssertionError(f"expert_term_weight with {other} passed validation")
 
 
 def optax_norm(tree):
