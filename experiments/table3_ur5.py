@@ -39,10 +39,13 @@ from experiments.table1_gridworld import RESULTS, ROOT, device, git_commit
 from mairl_jax import data
 
 ENVS = ("ur5_reach", "ur5_grasp")
-METHODS = (("mairl", "s,a"), ("mairl_bc", "s,a"), ("bc", "s"), ("mgail", "s,a"), ("gail", "s,a"), ("airl", "s,a"))
+METHODS = (("mairl", "s,a"), ("mairl_et", "s,a"), ("mairl_bc", "s,a"), ("bc", "s"), ("mgail", "s,a"), ("gail", "s,a"), ("airl", "s,a"))
 # Methods that are an algorithm with fixed flags: key -> (--algo, flags). Not in the paper: MAIRL with a BC term
 # in its policy loss (policy.bc_weight), a row of its own so that MAIRL(s,a) stays the paper's pure algorithm.
-VARIANTS = {"mairl_bc": ("mairl", ["--policy.bc-weight", "10"])}  # lambda from {1, 10} on ur5_reach seed 0
+# MAIRL(s,a)+ET: the generator's side of AIRL's game on expert transitions (policy.expert_term_weight) at the
+# game's own weight 1, no tuning.
+VARIANTS = {"mairl_bc": ("mairl", ["--policy.bc-weight", "10"]),  # lambda from {1, 10} on ur5_reach seed 0
+            "mairl_et": ("mairl", ["--policy.expert-term-weight", "1"])}
 # The paper's Table III (real UR5, 100 test runs): success % of reaching / grasping.
 PAPER = {"expert": (100, 100), "MGAIL(s,a)": (45, 14), "GAIL(s,a)": (35, 13), "AIRL(s,a)": (36, 10),
          "MAIRL(s,a)": (52, 21)}

@@ -178,9 +178,12 @@ def test_table3_plan_and_table(tmp_path):
     args = t3.parse_args(["--seeds", "2", "--budget", "5", "--runs-dir", str(tmp_path), "--",
                           "--policy.action-bound", "tanh"])
     jobs = t3.plan(args)
-    assert len(jobs) == 2 * 6 * 2 and {j[1] for j in jobs} == {"mairl", "mairl_bc", "bc", "mgail", "gail", "airl"}
+    assert len(jobs) == 2 * 7 * 2 and {j[1] for j in jobs} == {"mairl", "mairl_et", "mairl_bc", "bc", "mgail", "gail",
+                                                                 "airl"}
     hybrid = [j[-1] for j in jobs if j[1] == "mairl_bc"][0]  # MAIRL with the BC term: --algo mairl plus its flag
     assert hybrid[hybrid.index("--algo") + 1] == "mairl" and float(hybrid[hybrid.index("--policy.bc-weight") + 1]) > 0
+    game = [j[-1] for j in jobs if j[1] == "mairl_et"][0]  # the expert term at the game's weight, no BC term
+    assert float(game[game.index("--policy.expert-term-weight") + 1]) == 1 and "--policy.bc-weight" not in game
     assert t3.label("mairl_bc", "s,a") == "MAIRL(s,a)+BC" and "mairl_bc-sa-s0" in str(jobs[[j[1] for j in jobs].index(
         "mairl_bc")][-2])
     cmd = jobs[0][-1]
