@@ -43,9 +43,9 @@ METHODS = (("mairl", "s,a"), ("mairl_et", "s,a"), ("mairl_bc", "s,a"), ("bc", "s
 # Methods that are an algorithm with fixed flags: key -> (--algo, flags). Not in the paper: MAIRL with a BC term
 # in its policy loss (policy.bc_weight), a row of its own so that MAIRL(s,a) stays the paper's pure algorithm.
 # MAIRL(s,a)+ET: the generator's side of AIRL's game on expert transitions (policy.expert_term_weight) at the
-# game's own weight 1, no tuning.
+# game's own weight 1, not tuned; the policy lr decays linearly, as the pure MAIRL(s,a) reach row's does.
 VARIANTS = {"mairl_bc": ("mairl", ["--policy.bc-weight", "10"]),  # lambda from {1, 10} on ur5_reach seed 0
-            "mairl_et": ("mairl", ["--policy.expert-term-weight", "1"])}
+            "mairl_et": ("mairl", ["--policy.expert-term-weight", "1", "--policy.lr-decay", "linear"])}
 # The paper's Table III (real UR5, 100 test runs): success % of reaching / grasping.
 PAPER = {"expert": (100, 100), "MGAIL(s,a)": (45, 14), "GAIL(s,a)": (35, 13), "AIRL(s,a)": (36, 10),
          "MAIRL(s,a)": (52, 21)}
