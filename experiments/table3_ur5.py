@@ -39,7 +39,8 @@ from experiments.table1_gridworld import RESULTS, ROOT, device, git_commit
 from mairl_jax import data
 
 ENVS = ("ur5_reach", "ur5_grasp")
-METHODS = (("mairl", "s,a"), ("mairl_et", "s,a"), ("mairl_bc", "s,a"), ("bc", "s"), ("mgail", "s,a"), ("gail", "s,a"), ("airl", "s,a"))
+METHODS = (("mairl", "s,a"), ("mairl_et", "s,a"), ("mairl_bc", "s,a"), ("bc", "s"), ("mgail", "s,a"), ("gail", "s,a"),
+           ("airl", "s,a"))
 # Methods that are an algorithm with fixed flags: key -> (--algo, flags). Not in the paper: MAIRL with a BC term
 # in its policy loss (policy.bc_weight), a row of its own so that MAIRL(s,a) stays the paper's pure algorithm.
 # MAIRL(s,a)+ET: the generator's side of AIRL's game on expert transitions (policy.expert_term_weight) at the
