@@ -71,9 +71,14 @@ def generator_reward(f: jax.Array, logp: jax.Array, entropy_weight: float) -> ja
     return f - entropy_weight * logp
 
 
+def batch_f(disc, disc_params, norm, batch) -> jax.Array:
+    """D's f [...] of transitions [...] (a Transitions or Rollout: obs, act, next_obs, term) in normalised units."""
+    return disc.f(disc_params, norm.obs(batch.obs), norm.act(batch.act), norm.obs(batch.next_obs), batch.term)
+
+
 def rollout_rewards(disc, disc_params, norm, rollout, entropy_weight: float) -> tuple[jax.Array, jax.Array]:
     """(f, r_hat) [T, N] of a collected rollout [T, N] under D's current parameters and the rollout's log pi."""
-    f = disc.f(disc_params, norm.obs(rollout.obs), norm.act(rollout.act), norm.obs(rollout.next_obs), rollout.term)
+    f = batch_f(disc, disc_params, norm, rollout)
     return f, generator_reward(f, rollout.logp, entropy_weight)
 
 

@@ -23,8 +23,8 @@ from mairl_jax import normalizer
 from mairl_jax.config import Config
 from mairl_jax.critic import Critic, lambda_returns
 from mairl_jax.data import sample as sample_expert
-from mairl_jax.discriminator import (AirlDiscriminator, bce_loss, below_max_accuracy, disc_metrics, input_grad_penalty,
-                                    logit, perturb, rollout_rewards)
+from mairl_jax.discriminator import (AirlDiscriminator, batch_f, bce_loss, below_max_accuracy, disc_metrics,
+                                    input_grad_penalty, logit, perturb, rollout_rewards)
 from mairl_jax.dynamics import DynamicsModel
 from mairl_jax.optim import guarded_step
 from mairl_jax.policy import Policy
@@ -37,9 +37,7 @@ sg = jax.lax.stop_gradient
 
 def airl_logits(disc_params, disc: AirlDiscriminator, policy: Policy, policy_params, norm, batch: Transitions):
     """D's logits f(s, a, s') - log pi(a | s) on transitions [B]: [B]."""
-    obs_n = norm.obs(batch.obs)
-    f = disc.f(disc_params, obs_n, norm.act(batch.act), norm.obs(batch.next_obs), batch.term)
-    return logit(f, policy.log_prob(policy_params, obs_n, batch.act))
+    return logit(batch_f(disc, disc_params, norm, batch), policy.log_prob(policy_params, norm.obs(batch.obs), batch.act))
 
 
 def disc_loss(disc_params, disc: AirlDiscriminator, policy: Policy, policy_params, norm, pol: Transitions,
