@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # CLI runs on the GPU machine's CPU cores, one core and XLA thread each, detached (setsid) so that they outlive
 # the 10-minute call: the machine stays held while calls follow each other within its 30 s idle window.
-#   MODE=start CMDS=experiments/gpu_cmds_ur5_grasp.txt WAIT=540 bash experiments/gpu_host_runs.sh   (carry .whl)
+#   MODE=start CMDS=experiments/gpu_cmds_ur5.txt WAIT=540 bash experiments/gpu_host_runs.sh   (carry .whl)
 #   MODE=collect WAIT=540 bash experiments/gpu_host_runs.sh                               (the next call)
 # CMDS: one CLI command per line (as `table3_ur5 --dry-run` prints them, `python` for the interpreter); each run's
 # --run-dir must lie under /tmp/g. Each call waits until every run has ended or WAIT s have passed, then puts
