@@ -8,8 +8,9 @@
 Each (env, method, seed) is one `python -m mairl_jax.cli --env ENV --algo A --reward-input R --seed S
 --run-dir RUNS/ENV/A-R-sS --force-new --train.eval-episodes E` process (as experiments/table2_mujoco.py, whose
 runner it reuses); `--preset P` adds `--preset P` (default: the CLI's own choice, `cpu` on a CPU and `paper` on
-a GPU), `--iterations N` adds `--train.iterations N`, `--budget M` adds `--train.max-minutes M` (each run stops
-at a chunk boundary after M minutes and is evaluated normally), flags after `--` are appended.
+a GPU), `--iterations N` adds `--train.iterations N` (without it, MAIRL(s,a)+ET gets VARIANT_ITERATIONS' 2400),
+`--budget M` adds `--train.max-minutes M` (each run stops at a chunk boundary after M minutes and is evaluated
+normally), flags after `--` are appended.
 
 The envs' return is their success indicator (envs/ur5.py), so a run's return_mean is its success rate over E
 test episodes with the stochastic policy, return_mean_action with the mean action. Writes
@@ -47,6 +48,9 @@ METHODS = (("mairl", "s,a"), ("mairl_et", "s,a"), ("mairl_bc", "s,a"), ("bc", "s
 # game's own weight 1, not tuned; the policy lr decays linearly, as the pure MAIRL(s,a) reach row's does.
 VARIANTS = {"mairl_bc": ("mairl", ["--policy.bc-weight", "10"]),  # lambda from {1, 10} on ur5_reach seed 0
             "mairl_et": ("mairl", ["--policy.expert-term-weight", "1", "--policy.lr-decay", "linear"])}
+# Iterations of a variant when --iterations is not given (otherwise the preset's): MAIRL(s,a)+ET's grasp curves
+# still rose at 1200 (the cpu preset's table runs); both envs get the same 2400 (1.9M env steps).
+VARIANT_ITERATIONS = {"mairl_et": 2400}
 # The paper's Table III (real UR5, 100 test runs): success % of reaching / grasping.
 PAPER = {"expert": (100, 100), "MGAIL(s,a)": (45, 14), "GAIL(s,a)": (35, 13), "AIRL(s,a)": (36, 10),
          "MAIRL(s,a)": (52, 21)}
@@ -70,8 +74,9 @@ def command(env: str, algo: str, ri: str, seed, rdir, args) -> list[str]:
            *flags]
     if args.preset:
         cmd += ["--preset", args.preset]
-    if args.iterations is not None:
-        cmd += ["--train.iterations", str(args.iterations)]
+    iterations = args.iterations if args.iterations is not None else VARIANT_ITERATIONS.get(algo)
+    if iterations is not None:
+        cmd += ["--train.iterations", str(iterations)]
     if args.budget is not None:
         cmd += ["--train.max-minutes", str(args.budget)]
     return cmd + list(args.extra)
