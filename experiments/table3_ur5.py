@@ -42,11 +42,15 @@ from mairl_jax import data
 ENVS = ("ur5_reach", "ur5_grasp")
 METHODS = (("mairl", "s,a"), ("mairl_et", "s,a"), ("mairl_bc", "s,a"), ("bc", "s"), ("mgail", "s,a"), ("gail", "s,a"),
            ("airl", "s,a"))
+# MAIRL(s,a) and MAIRL(s,a)+BC are the paper's generator: the expert term, on by MAIRL's continuous preset, off.
+PAPER_GENERATOR = ["--policy.expert-term-weight", "0"]
+PLAIN_FLAGS = {"mairl": PAPER_GENERATOR}
 # Methods that are an algorithm with fixed flags: key -> (--algo, flags). Not in the paper: MAIRL with a BC term
-# in its policy loss (policy.bc_weight), a row of its own so that MAIRL(s,a) stays the paper's pure algorithm.
-# MAIRL(s,a)+ET: the generator's side of AIRL's game on expert transitions (policy.expert_term_weight) at the
-# game's own weight 1, not tuned; the policy lr decays linearly, as the pure MAIRL(s,a) reach row's does.
-VARIANTS = {"mairl_bc": ("mairl", ["--policy.bc-weight", "10"]),  # lambda from {1, 10} on ur5_reach seed 0
+# in its policy loss (policy.bc_weight, lambda from {1, 10} on ur5_reach seed 0), a row of its own so that
+# MAIRL(s,a) stays the paper's pure algorithm. MAIRL(s,a)+ET: the generator's side of AIRL's game on expert
+# transitions (policy.expert_term_weight) at the game's own weight 1, not tuned; the policy lr decays linearly,
+# as the pure MAIRL(s,a) reach row's does.
+VARIANTS = {"mairl_bc": ("mairl", ["--policy.bc-weight", "10", *PAPER_GENERATOR]),
             "mairl_et": ("mairl", ["--policy.expert-term-weight", "1", "--policy.lr-decay", "linear"])}
 # Iterations of a variant when --iterations is not given (otherwise the preset's): MAIRL(s,a)+ET's grasp curves
 # still rose at 1200 (the cpu preset's table runs); both envs get the same 2400 (1.9M env steps).
@@ -68,7 +72,7 @@ def label(algo: str, reward_input: str) -> str:
 
 def command(env: str, algo: str, ri: str, seed, rdir, args) -> list[str]:
     """The CLI command of one run (algo: a METHODS key; VARIANTS map it to --algo and flags)."""
-    cli_algo, flags = VARIANTS.get(algo, (algo, []))
+    cli_algo, flags = VARIANTS.get(algo, (algo, PLAIN_FLAGS.get(algo, [])))
     cmd = [sys.executable, "-m", "mairl_jax.cli", "--env", env, "--algo", cli_algo, "--reward-input", ri,
            "--seed", str(seed), "--run-dir", str(rdir), "--force-new", "--train.eval-episodes", str(args.eval_episodes),
            *flags]

@@ -57,11 +57,12 @@ class PolicyConfig:
     -J + lambda * T * NLL(expert actions | expert states) on bc_batch expert transitions per update, so lambda
     weighs an expert action's log-likelihood like one step's reward (0 = off, the paper's pure MAIRL)."""
     expert_term_weight: float = 0.0
-    """MAIRL (model / imagined gradients): weight w of the generator's side of AIRL's game on EXPERT transitions,
+    """MAIRL: weight w of the generator's side of AIRL's game on EXPERT transitions,
     -J + w * T * mean softplus(f - log pi(a_E | s_E)) on bc_batch expert transitions per update (= -log(1 - D_E),
     the non-saturating form). D's logit contains log pi, so D can tell a confident policy from a deterministic
     expert by pi(a_E) alone, which J (policy samples only) never raises; this term does, weighted by D_E.
-    1 = the game's own weight (one step's reward); 0 = off, the paper's MAIRL."""
+    1 = the game's own weight (one step's reward), MAIRL's default on continuous envs (preset_config);
+    0 = off, the paper's MAIRL (and the GridWorld default)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -269,9 +270,12 @@ def preset_config(env: str, preset: str, **top) -> Config:
     train = TrainConfig(num_envs=256, horizon=100, iterations=1000, warmup_iters=10, gamma=0.99, truncation=10,
                         buffer_size=1_000_000, eval_episodes=100, iters_per_chunk=50, checkpoint_every=2,
                         entropy_weight=1.0)
+    # The expert term at the game's weight (MAIRL only: the baselines' D has no log pi, or they are not pathwise):
+    # it lifted MAIRL(s,a) on UR5 reach / grasp and HalfCheetah, pointmass unchanged (docs/DESIGN.md).
+    expert_term = 1.0 if top.get("algo", "mairl") == "mairl" else 0.0
     cfg = Config(env=env, preset=preset, train=train, demo_episodes=50, demo_steps=1000,
                  policy=PolicyConfig(lr=1e-3, updates_per_iter=4, mean_frame="expert", action_bound="auto",
-                                     binary_actions="env"),
+                                     binary_actions="env", expert_term_weight=expert_term),
                  dynamics=DynamicsConfig(lr=3e-4, updates_per_iter=10), disc=DiscConfig(updates_per_iter=2), **top)
     if preset == "cpu":  # K_F = 5: same returns as 10 on pointmass, a third less time per iteration. 3000 iterations
         # (2.4M env steps) take ~25 min on 2 cores with the native MuJoCo backend; its evaluations are cheap.

@@ -288,10 +288,18 @@ class Mairl:
         t = self.cfg.train
         key, k_col, k_dyn, k_disc = jax.random.split(state.key, 4)
         if t.gradient == "sim":
+            # the expert term (bc_weight is refused in sim mode) on expert transitions of a key of its own
+            batch = sample_expert(jax.random.fold_in(k_col, 0xBC), expert, self.cfg.policy.bc_batch) \
+                if self.uses_expert_batch else None
+
             def loss_fn(p):
-                obj, aux = sim_objective(p, state.disc_params, self.env, state.env_state, k_col, t.horizon,
-                                         state.norm, self.policy, self.disc, self.pathwise)
-                return -obj, aux
+                obj, (env_state, rollout, m) = sim_objective(p, state.disc_params, self.env, state.env_state, k_col,
+                                                             t.horizon, state.norm, self.policy, self.disc,
+                                                             self.pathwise)
+                if batch is None:
+                    return -obj, (env_state, rollout, m)
+                side, m_side = self.expert_side_loss(state, p, batch)
+                return -obj + t.horizon * side, (env_state, rollout, {**m, **m_side})
             (loss, (env_state, rollout, m_pol)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.policy_params)
             m_pol = {**m_pol, "policy_loss": loss}
         else:

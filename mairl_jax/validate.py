@@ -210,9 +210,9 @@ def _bc_weight_rule(cfg: Config) -> Optional[str]:
 
 
 def _expert_term_rule(cfg: Config) -> Optional[str]:
-    if cfg.policy.expert_term_weight > 0 and (cfg.algo != "mairl" or cfg.train.gradient == "sim"):
-        return (f"--policy.expert-term-weight {cfg.policy.expert_term_weight}: only for --algo mairl (AIRL's D) "
-                f"with --train.gradient model or imagined (got {cfg.algo}, {cfg.train.gradient})")
+    if cfg.policy.expert_term_weight > 0 and cfg.algo != "mairl":
+        return (f"--policy.expert-term-weight {cfg.policy.expert_term_weight}: only for --algo mairl (AIRL's D with "
+                f"log pi in its logit; got {cfg.algo})")
     return None
 
 

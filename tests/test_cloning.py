@@ -122,3 +122,21 @@ def test_expert_term_raises_the_expert_likelihood_and_its_validation():
 
 def optax_norm(tree):
     return jnp.sqrt(sum(jnp.sum(x ** 2) for x in jax.tree.leaves(tree)))
+
+
+def test_expert_term_is_mairls_default_on_continuous_envs_only():
+    """MAIRL's continuous presets switch the expert term on at the game's weight; GridWorld, the baselines (through
+    their own presets and the CLI) and an explicit 0 (the paper's MAIRL) leave it off, and every one validates."""
+    from mairl_jax import cli
+    from mairl_jax.baselines import dispatch
+
+    for env, preset in (("pointmass", "cpu"), ("ur5_grasp", "paper"), ("halfcheetah", "tiny")):
+        assert preset_config(env, preset).policy.expert_term_weight == 1.0, (env, preset)
+    assert preset_config("gridworld", "paper").policy.expert_term_weight == 0.0
+    for algo in sorted(set(dispatch.ALGOS) - {"mairl"}):
+        cfg = dispatch.config_for(algo, "pointmass", "cpu")
+        assert cfg.policy.expert_term_weight == 0.0, algo
+        check_config(cfg)
+    assert cli.parse(["--env", "pointmass", "--algo", "mgail"]).policy.expert_term_weight == 0.0
+    assert cli.parse(["--env", "pointmass"]).policy.expert_term_weight == 1.0
+    assert cli.parse(["--env", "pointmass", "--policy.expert-term-weight", "0"]).policy.expert_term_weight == 0.0

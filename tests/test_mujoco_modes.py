@@ -54,6 +54,8 @@ def test_tiny_mode_runs_finite_and_checkpoints(env_name, gradient, tmp_path):
     for k in ("disc_loss", "dyn_loss", "policy_loss", "grad_norm"):
         assert np.isfinite(m[k]), (k, m)
     assert m["grad_norm"] > 0 and m["policy_updated"] == 1.0 and m["nonfinite"] == 0
+    # the expert term, on by MAIRL's continuous preset, in every gradient mode (sim's loss adds it on its own path)
+    assert cfg.policy.expert_term_weight == 1.0 and np.isfinite(m["expert_term"]) and m["expert_term"] > 0
     store = CheckpointStore(tmp_path / "ckpt")
     store.save(int(state.iteration), state)
     assert store.steps() == [2]

@@ -185,6 +185,8 @@ def test_table3_plan_and_table(tmp_path):
     game = [j[-1] for j in jobs if j[1] == "mairl_et"][0]  # the expert term at the game's weight, no BC term
     assert float(game[game.index("--policy.expert-term-weight") + 1]) == 1 and "--policy.bc-weight" not in game
     assert game[game.index("--train.iterations") + 1] == "2400" and "--train.iterations" not in hybrid
+    pure = [j[-1] for j in jobs if j[1] == "mairl"][0]  # the paper's generator: the preset's expert term off
+    assert all(float(c[c.index("--policy.expert-term-weight") + 1]) == 0 for c in (pure, hybrid))
     given = [j[-1] for j in t3.plan(t3.parse_args(["--iterations", "7", "--only", "mairl_et"]))]
     assert all(c.count("--train.iterations") == 1 and c[c.index("--train.iterations") + 1] == "7" for c in given)
     assert t3.label("mairl_bc", "s,a") == "MAIRL(s,a)+BC" and "mairl_bc-sa-s0" in str(jobs[[j[1] for j in jobs].index(
