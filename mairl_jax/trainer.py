@@ -225,18 +225,21 @@ class Mairl:
             loss, m = loss + pc.expert_term_weight * term, {**m, "expert_term": term}
         return loss, m
 
+    def plus_expert_side(self, state: TrainState, policy_params, batch: Transitions | None, loss, metrics, steps: int):
+        """(loss + steps * expert_side_loss of batch [B], metrics with its terms); unchanged when batch is None."""
+        if batch is None:
+            return loss, metrics
+        side, m_side = self.expert_side_loss(state, policy_params, batch)
+        return loss + steps * side, {**metrics, **m_side}
+
     def policy_grad(self, state: TrainState, rollout: Rollout, expert_batch: Transitions | None = None):
         """Gradient of -J (model / imagined modes) w.r.t. the policy, plus T * expert_side_loss of expert_batch [B]
         when given (T steps of J, so a weight of 1 counts like one step's reward). Returns (grads, metrics)."""
         carry0 = self.dynamics.initial_carry(rollout.obs.shape[1:2])
 
         def loss_fn(p):
-            fns = self.replay_fns(state, p)
-            obj, m = model_objective(fns, rollout, state.norm, carry0, self.pathwise)
-            if expert_batch is None:
-                return -obj, m
-            side, m_side = self.expert_side_loss(state, p, expert_batch)
-            return -obj + rollout.obs.shape[0] * side, {**m, **m_side}
+            obj, m = model_objective(self.replay_fns(state, p), rollout, state.norm, carry0, self.pathwise)
+            return self.plus_expert_side(state, p, expert_batch, -obj, m, rollout.obs.shape[0])
 
         (loss, m), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.policy_params)
         return grads, {**m, "policy_loss": loss}
@@ -296,10 +299,8 @@ class Mairl:
                 obj, (env_state, rollout, m) = sim_objective(p, state.disc_params, self.env, state.env_state, k_col,
                                                              t.horizon, state.norm, self.policy, self.disc,
                                                              self.pathwise)
-                if batch is None:
-                    return -obj, (env_state, rollout, m)
-                side, m_side = self.expert_side_loss(state, p, batch)
-                return -obj + t.horizon * side, (env_state, rollout, {**m, **m_side})
+                loss, m = self.plus_expert_side(state, p, batch, -obj, m, t.horizon)
+                return loss, (env_state, rollout, m)
             (loss, (env_state, rollout, m_pol)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.policy_params)
             m_pol = {**m_pol, "policy_loss": loss}
         else:
