@@ -40,8 +40,8 @@ from experiments.table1_gridworld import RESULTS, ROOT, device, git_commit
 from mairl_jax import data
 
 ENVS = ("ur5_reach", "ur5_grasp")
-METHODS = (("mairl", "s,a"), ("mairl_et", "s,a"), ("mairl_bc", "s,a"), ("bc", "s"), ("mgail", "s,a"), ("gail", "s,a"),
-           ("airl", "s,a"))
+METHODS = (("mairl", "s,a"), ("mairl_et", "s,a"), ("mairl_et3", "s,a"), ("mairl_bc", "s,a"), ("bc", "s"),
+           ("mgail", "s,a"), ("gail", "s,a"), ("airl", "s,a"))
 # MAIRL(s,a) and MAIRL(s,a)+BC are the paper's generator: the expert term, on by MAIRL's continuous preset, off.
 PAPER_GENERATOR = ["--policy.expert-term-weight", "0"]
 PLAIN_FLAGS = {"mairl": PAPER_GENERATOR}
@@ -49,12 +49,15 @@ PLAIN_FLAGS = {"mairl": PAPER_GENERATOR}
 # in its policy loss (policy.bc_weight, lambda from {1, 10} on ur5_reach seed 0), a row of its own so that
 # MAIRL(s,a) stays the paper's pure algorithm. MAIRL(s,a)+ET: the generator's side of AIRL's game on expert
 # transitions (policy.expert_term_weight) at the game's own weight 1, not tuned; the policy lr decays linearly,
-# as the pure MAIRL(s,a) reach row's does.
+# as the pure MAIRL(s,a) reach row's does. MAIRL(s,a)+ET3: the same term at weight 3 (the second weight tried,
+# after 1 on the same seeds; docs/RESULTS.md, UR5, session of 2026-12-21).
+ET_FLAGS = ["--policy.lr-decay", "linear", "--policy.expert-term-weight"]
 VARIANTS = {"mairl_bc": ("mairl", ["--policy.bc-weight", "10", *PAPER_GENERATOR]),
-            "mairl_et": ("mairl", ["--policy.expert-term-weight", "1", "--policy.lr-decay", "linear"])}
+            "mairl_et": ("mairl", [*ET_FLAGS, "1"]), "mairl_et3": ("mairl", [*ET_FLAGS, "3"])}
 # Iterations of a variant when --iterations is not given (otherwise the preset's): MAIRL(s,a)+ET's grasp curves
-# still rose at 1200 (the cpu preset's table runs); both envs get the same 2400 (1.9M env steps).
-VARIANT_ITERATIONS = {"mairl_et": 2400}
+# still rose at 1200 (the cpu preset's table runs); both envs get the same 2400 (1.9M env steps). ET3 was run at
+# the preset's 1200 (the budget left in its session).
+VARIANT_ITERATIONS = {"mairl_et": 2400, "mairl_et3": 1200}
 # The paper's Table III (real UR5, 100 test runs): success % of reaching / grasping.
 PAPER = {"expert": (100, 100), "MGAIL(s,a)": (45, 14), "GAIL(s,a)": (35, 13), "AIRL(s,a)": (36, 10),
          "MAIRL(s,a)": (52, 21)}

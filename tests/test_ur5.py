@@ -178,13 +178,16 @@ def test_table3_plan_and_table(tmp_path):
     args = t3.parse_args(["--seeds", "2", "--budget", "5", "--runs-dir", str(tmp_path), "--",
                           "--policy.action-bound", "tanh"])
     jobs = t3.plan(args)
-    assert len(jobs) == 2 * 7 * 2 and {j[1] for j in jobs} == {"mairl", "mairl_et", "mairl_bc", "bc", "mgail", "gail",
-                                                                 "airl"}
+    assert len(jobs) == 2 * 8 * 2 and {j[1] for j in jobs} == {"mairl", "mairl_et", "mairl_et3", "mairl_bc", "bc",
+                                                                 "mgail", "gail", "airl"}
     hybrid = [j[-1] for j in jobs if j[1] == "mairl_bc"][0]  # MAIRL with the BC term: --algo mairl plus its flag
     assert hybrid[hybrid.index("--algo") + 1] == "mairl" and float(hybrid[hybrid.index("--policy.bc-weight") + 1]) > 0
     game = [j[-1] for j in jobs if j[1] == "mairl_et"][0]  # the expert term at the game's weight, no BC term
     assert float(game[game.index("--policy.expert-term-weight") + 1]) == 1 and "--policy.bc-weight" not in game
     assert game[game.index("--train.iterations") + 1] == "2400" and "--train.iterations" not in hybrid
+    et3 = [j[-1] for j in jobs if j[1] == "mairl_et3"][0]
+    assert float(et3[et3.index("--policy.expert-term-weight") + 1]) == 3 and et3.count("--policy.expert-term-weight") == 1
+    assert et3[et3.index("--train.iterations") + 1] == "1200" and t3.label("mairl_et3", "s,a") == "MAIRL(s,a)+ET3"
     pure = [j[-1] for j in jobs if j[1] == "mairl"][0]  # the paper's generator: the preset's expert term off
     assert all(float(c[c.index("--policy.expert-term-weight") + 1]) == 0 for c in (pure, hybrid))
     given = [j[-1] for j in t3.plan(t3.parse_args(["--iterations", "7", "--only", "mairl_et"]))]
