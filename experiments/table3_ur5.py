@@ -8,9 +8,9 @@
 Each (env, method, seed) is one `python -m mairl_jax.cli --env ENV --algo A --reward-input R --seed S
 --run-dir RUNS/ENV/A-R-sS --force-new --train.eval-episodes E` process (as experiments/table2_mujoco.py, whose
 runner it reuses); `--preset P` adds `--preset P` (default: the CLI's own choice, `cpu` on a CPU and `paper` on
-a GPU), `--iterations N` adds `--train.iterations N` (without it, MAIRL(s,a)+ET gets VARIANT_ITERATIONS' 2400),
-`--budget M` adds `--train.max-minutes M` (each run stops at a chunk boundary after M minutes and is evaluated
-normally), flags after `--` are appended.
+a GPU), `--iterations N` adds `--train.iterations N` (without it, MAIRL(s,a)+ET / +ET3 get VARIANT_ITERATIONS'
+2400 / 1200), `--budget M` adds `--train.max-minutes M` (each run stops at a chunk boundary after M minutes and is
+evaluated normally), flags after `--` are appended.
 
 The envs' return is their success indicator (envs/ur5.py), so a run's return_mean is its success rate over E
 test episodes with the stochastic policy, return_mean_action with the mean action. Writes

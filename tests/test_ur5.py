@@ -186,7 +186,8 @@ def test_table3_plan_and_table(tmp_path):
     assert float(game[game.index("--policy.expert-term-weight") + 1]) == 1 and "--policy.bc-weight" not in game
     assert game[game.index("--train.iterations") + 1] == "2400" and "--train.iterations" not in hybrid
     et3 = [j[-1] for j in jobs if j[1] == "mairl_et3"][0]
-    assert float(et3[et3.index("--policy.expert-term-weight") + 1]) == 3 and et3.count("--policy.expert-term-weight") == 1
+    weight = et3.index("--policy.expert-term-weight") + 1
+    assert et3.count("--policy.expert-term-weight") == 1 and float(et3[weight]) == 3
     assert et3[et3.index("--train.iterations") + 1] == "1200" and t3.label("mairl_et3", "s,a") == "MAIRL(s,a)+ET3"
     pure = [j[-1] for j in jobs if j[1] == "mairl"][0]  # the paper's generator: the preset's expert term off
     assert all(float(c[c.index("--policy.expert-term-weight") + 1]) == 0 for c in (pure, hybrid))
