@@ -30,9 +30,9 @@ train: venv
 test: venv
 	# pytest exit 5 (nothing collected) is a failure here, as is any other non-zero code. Two workers: most tests
 	# are single-threaded XLA compiles, which XLA's cheapest CPU optimisation level makes ~30% cheaper (their run
-	# time is tiny); the wall-clock budget tests run alone afterwards, fully optimised, on an otherwise idle machine.
-	JAX_PLATFORMS=cpu XLA_FLAGS="$(FAST_XLA) $$XLA_FLAGS" $(BIN)/python -m pytest -n 2 --dist loadfile -m "not wall_clock" tests $(ARGS)
-	JAX_PLATFORMS=cpu $(BIN)/python -m pytest -m wall_clock tests $(ARGS)
+	# time is tiny). No test asserts wall-clock time (tests/test_no_timing.py); the learning guards' wall-clock
+	# budget is a benchmark: python -m experiments.bench_guards.
+	JAX_PLATFORMS=cpu XLA_FLAGS="$(FAST_XLA) $$XLA_FLAGS" $(BIN)/python -m pytest -n 2 --dist loadfile tests $(ARGS)
 
 # brax PPO on MJX with a GPU; on a CPU-only machine PPO on native MuJoCo (same model), recorded through MJX.
 expert: venv

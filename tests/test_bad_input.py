@@ -1,17 +1,17 @@
 """Bad input gets one clear line and its own exit code, never a traceback, and writes nothing.
 
 Every case runs the CLI (or the sweep) in-process on `--preset tiny --env gridworld` (so a case that wrongly
-started training would still be short) and must fail within seconds, before anything is compiled.
+started training would still be short) and must fail before anything is jitted (jax.jit is watched, not timed).
 """
 from __future__ import annotations
 
 import dataclasses
 import os
 import stat
-import time
 import typing
 from pathlib import Path
 
+import jax
 import pytest
 
 from envs import registry
@@ -20,9 +20,8 @@ from mairl_jax import runner as runner_module
 from mairl_jax.baselines import dispatch
 from mairl_jax.config import Config, preset_config, to_dict
 
-registry.names()  # import the env modules now: the timed calls below must not pay for it
+registry.names()  # import the env modules now
 BASE = ["--preset", "tiny", "--env", "gridworld"]
-FAST_S = 5.0  # every case fails before anything is compiled (measured: well under 0.5 s each)
 
 
 # --- set-ups: each gets tmp_path and returns nothing; RUN = tmp_path / "run" --------------------------------------
@@ -151,12 +150,13 @@ def test_bad_input_is_one_line_with_its_exit_code_and_writes_nothing(case, tmp_p
         case.patch(monkeypatch)
     before = _tree(tmp_path)
     capsys.readouterr()
-    start = time.perf_counter()
+    jitted = []  # every case fails before anything is jitted (so nothing is compiled or trained)
+    real_jit = jax.jit
+    monkeypatch.setattr(jax, "jit", lambda *a, **k: jitted.append(a[:1]) or real_jit(*a, **k))
     try:
         code = (sweep.main if case.entry == "sweep" else cli.main)(case.argv(tmp_path))
     except SystemExit as exit_:  # tyro's own usage errors exit this way
         code = exit_.code
-    elapsed = time.perf_counter() - start
     out = capsys.readouterr()
     lines = [line for line in out.err.splitlines() if line.strip()]
     assert "Traceback" not in out.err
@@ -165,7 +165,7 @@ def test_bad_input_is_one_line_with_its_exit_code_and_writes_nothing(case, tmp_p
     assert case.message in lines[0], lines[0]
     assert lines[0].startswith("error: " if case.code != 130 else "interrupted")
     assert _tree(tmp_path) == before  # nothing written: a fresh run dir is not left behind, an old one is unchanged
-    assert elapsed < FAST_S, f"took {elapsed:.1f} s: did it compile or train?"
+    assert not jitted, f"jitted {jitted}: did it compile or train?"
 
 
 def test_list_envs(capsys):
