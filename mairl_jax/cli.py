@@ -206,12 +206,13 @@ def list_envs() -> list[str]:
 
 def prepare(argv: list[str]) -> Config:
     """parse + every check that needs no run directory (raises ValueError / OSError with a one-line message)."""
-    from mairl_jax import validate
+    from mairl_jax import memory, validate
 
     cfg = parse(argv)
     validate.check_config(cfg)
     validate.check_run_dir(cfg.run_dir)
     validate.check_inputs(cfg)
+    memory.check(cfg)  # sizes that cannot fit the device: refused before anything is compiled
     return cfg
 
 
@@ -247,7 +248,13 @@ def main(argv: list[str] | None = None) -> int:
     if "--list-envs" in argv:
         print("\n".join(list_envs()))
         return EXIT_OK
+    from mairl_jax import compile_cache
     from mairl_jax.rundir import finished_summary
+
+    prepared, code = checked(lambda: compile_cache.pop_flag(argv))
+    if code:
+        return code
+    argv, cache = prepared
 
     prepared, code = checked(lambda: (cfg := prepare(argv), finished_summary(cfg)))
     if code:
@@ -260,10 +267,12 @@ def main(argv: list[str] | None = None) -> int:
     runner, code = checked(lambda: runner_for(cfg.algo))
     if code:
         return code
+    compile_cache.enable(cache)
     summary, code = run_reported(lambda: runner(cfg), run_dir=cfg.run_dir)
     if code:
         return code
-    keys = ("normalized_return", "return_mean", "reward_pearson", "reward_epic", "wall_s", "state_digest")
+    keys = ("normalized_return", "normalized_return_mean_action", "return_mean", "reward_pearson", "reward_epic",
+            "wall_s", "compile_s", "state_digest")
     print("summary: " + " ".join(f"{k}={summary[k]}" for k in keys if k in summary), flush=True)
     return EXIT_OK
 

@@ -9,6 +9,9 @@ import os
 from typing import Sequence
 
 
+SEEDS_MAX = 1024  # seeds of one sweep (one vmapped program): more is a typo or a job for several sweeps
+
+
 class SweepError(RuntimeError):
     """A sweep cannot start or had to stop; the message is one line for the user."""
 
@@ -56,7 +59,7 @@ class SweepArgs:
     grid: tuple[str, ...]
     run_dir: str | None
     devices: int | None
-    compile_cache: str | None  # None: <run dir>/.jax_cache unless JAX already has one; "off": none
+    compile_cache: str | None  # None: compile_cache.default_dir() unless JAX has one; "off": none
     cli_argv: tuple[str, ...]  # everything else, for cli.parse
 
 
@@ -74,8 +77,9 @@ class GridPoint:
         return [a for k, v in self.overrides for a in (f"--{k}", v)]
 
 
-def parse_args(argv: Sequence[str]) -> SweepArgs:
-    """Splits the sweep's own flags from the CLI's."""
+def parse_args(argv: Sequence[str], doc: str | None = None) -> SweepArgs:
+    """Splits the sweep's own flags from the CLI's. doc: what -h / --help prints (mairl_jax.sweep passes its
+    module docstring; default this module's)."""
     p = argparse.ArgumentParser(prog="python -m mairl_jax.sweep", add_help=False)
     p.add_argument("--seeds", type=int, default=None)
     p.add_argument("--grid", action="append", default=[])
@@ -85,14 +89,14 @@ def parse_args(argv: Sequence[str]) -> SweepArgs:
     p.add_argument("--seed", dest="single_seed", default=None)
     known, rest = p.parse_known_args(list(argv))
     if "-h" in rest or "--help" in rest:
-        from mairl_jax import sweep
-
-        print(sweep.__doc__ + "\nConfig flags: python -m mairl_jax.cli --help")
+        print((doc or __doc__) + "\nConfig flags: python -m mairl_jax.cli --help")
         raise SystemExit(0)
     if known.single_seed is not None:
         raise SweepError("--seed is a single-run flag; a sweep takes --seeds N (seeds 0..N-1)")
     if known.seeds is None or known.seeds < 1:
         raise SweepError("--seeds N (N >= 1) is required")
+    if known.seeds > SEEDS_MAX:
+        raise SweepError(f"--seeds {known.seeds}: at most {SEEDS_MAX} seeds in one sweep (run several sweeps)")
     if known.devices is not None and known.devices < 1:
         raise SweepError(f"--devices must be >= 1, got {known.devices}")
     return SweepArgs(known.seeds, tuple(known.grid), known.run_dir, known.devices, known.compile_cache, tuple(rest))

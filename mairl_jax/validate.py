@@ -5,7 +5,10 @@ and what is allowed, e.g. "--train.num-envs -4: must be an integer >= 1". The ra
 (dotted field path -> (predicate, allowed-range text)): a new numeric field of config.py is one line there,
 and tests/test_bad_input.py fails for a numeric field without an entry. `Literal` fields are checked against
 their choices without an entry (tyro checks them too, except for a default taken from `--preset`).
-Rules that tie several fields together are `CROSS_RULES` (functions cfg -> message or None).
+Rules that tie several fields together are `CROSS_RULES` (functions cfg -> message or None); among them the
+combinations that would silently do nothing (`--backend` on an env without physics, `--train.gradient` for an
+algorithm that is not pathwise, a preset GridWorld does not have, `--demo-steps` where the env keeps its own
+episode length, a `--reward-map` that is no .npy file). Sizes that cannot fit the device: mairl_jax/memory.py.
 
 `check_inputs(cfg)` reads the input files a config names (--reward-map, --demos) the way the run will, so
 that a bad file is refused before the run directory is touched. `check_run_dir(path)` raises an OSError
@@ -139,6 +142,7 @@ FIELDS: dict[str, tuple[Predicate, Any]] = {
     "train.iters_per_chunk": int_at_least(1),
     "train.checkpoint_every": int_at_least(1),
     "train.eval_episodes": int_at_least(1),
+    "train.eval_every": int_at_least(1),
     "train.keep_checkpoints": int_at_least(1),
     "train.fault_nan_grad_from": int_at_least(-1),
 }
@@ -225,9 +229,70 @@ def _critic_rule(cfg: Config) -> Optional[str]:
     return None
 
 
+# --- combinations that would do nothing: refused rather than silently ignored ------------------------------------
+PURE_JAX_ENVS = ("pointmass",)  # continuous envs whose factory takes `backend` but has no physics engine
+GRIDWORLD_PRESETS = ("paper", "tiny")  # the presets the GridWorld family defines (others would run `paper`)
+PATHWISE_ALGOS = ("mairl", "mgail")  # the algorithms that read train.gradient
+GRIDWORLD_MAX_STEPS = 1000  # a 5x5 grid's soft-optimal expert mixes within ~25 steps
+
+
+def _run_dir_rule(cfg: Config) -> Optional[str]:
+    if cfg.run_dir is not None and not str(cfg.run_dir).strip():
+        return f"--run-dir {cfg.run_dir!r}: must name a directory (an empty path would write into the current one)"
+    return None
+
+
+def _backend_rule(cfg: Config) -> Optional[str]:
+    if cfg.backend == "auto" or (env_takes(cfg.env, "backend") and cfg.env not in PURE_JAX_ENVS):
+        return None
+    return (f"--backend {cfg.backend}: this env ({cfg.env}) has no physics backend to choose (the flag is for the "
+            "brax / MuJoCo envs)")
+
+
+def _gradient_rule(cfg: Config) -> Optional[str]:
+    if cfg.train.gradient == "model" or cfg.algo in PATHWISE_ALGOS:
+        return None
+    return (f"--train.gradient {cfg.train.gradient}: only --algo {' / '.join(PATHWISE_ALGOS)} take a pathwise "
+            f"gradient; {cfg.algo} ignores it")
+
+
+def _preset_rule(cfg: Config) -> Optional[str]:
+    from mairl_jax.config import env_family
+
+    if env_family(cfg.env) == "gridworld" and cfg.preset not in GRIDWORLD_PRESETS:
+        return (f"--preset {cfg.preset}: {cfg.env} has only the {' and '.join(GRIDWORLD_PRESETS)} presets "
+                f"(it would run {GRIDWORLD_PRESETS[0]} and record {cfg.preset})")
+    return None
+
+
+def _demo_steps_rule(cfg: Config) -> Optional[str]:
+    if env_takes(cfg.env, "episode_length"):  # the steps of a generated episode are the env's episode length
+        if cfg.demo_steps > GRIDWORLD_MAX_STEPS:
+            return (f"--demo-steps {cfg.demo_steps}: must be <= {GRIDWORLD_MAX_STEPS} (the episode length of "
+                    f"{cfg.env}; its expert mixes within ~25 steps)")
+        return None
+    from mairl_jax.config import preset_config
+
+    try:
+        default = preset_config(cfg.env, cfg.preset).demo_steps
+    except Exception:  # an unknown env or preset: reported by their own checks
+        return None
+    if cfg.demo_steps != default:
+        return (f"--demo-steps {cfg.demo_steps}: {cfg.env} keeps its own episode length (the flag sets GridWorld's); "
+                "leave it unset")
+    return None
+
+
+def _reward_map_file_rule(cfg: Config) -> Optional[str]:
+    if cfg.reward_map is not None and not str(cfg.reward_map).endswith(".npy"):
+        return f"--reward-map {cfg.reward_map}: must be a .npy file (a 5x5 array written by numpy.save)"
+    return None
+
+
 CROSS_RULES: list[Callable[[Config], Optional[str]]] = [
-    _schedule_rule, _buffer_rule, _policy_shares_rule, _log_std_rule, _heads_rule, _reward_map_rule, _bc_weight_rule,
-    _expert_term_rule, _critic_rule,
+    _run_dir_rule, _schedule_rule, _buffer_rule, _policy_shares_rule, _log_std_rule, _heads_rule, _reward_map_rule,
+    _reward_map_file_rule, _bc_weight_rule, _expert_term_rule, _critic_rule, _backend_rule, _gradient_rule,
+    _preset_rule, _demo_steps_rule,
 ]
 
 

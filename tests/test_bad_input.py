@@ -196,7 +196,7 @@ ALGOS = typing.get_args(typing.get_type_hints(Config)["algo"])
 def test_valid_configs_pass_check_config(algo):
     for preset in typing.get_args(typing.get_type_hints(Config)["preset"]):
         envs = registry.names() if algo == "mairl" else ["gridworld"]
-        for env in envs:
+        for env in (e for e in envs if preset in validate.GRIDWORLD_PRESETS or registry.info(e).family != "gridworld"):
             cfg = preset_config(env, preset) if algo == "mairl" else dispatch.config_for(algo, "gridworld", preset)
             validate.check_config(cfg)  # raises on a preset that its own ranges refuse
     # and the tiny one as the CLI builds it
