@@ -1,5 +1,5 @@
 """Converters from imitation / Minari demonstrations to our npz (mairl_jax/data_import.py), on small files written
-here in those libraries' layouts; `datasets` and `h5py` are stood in for by tiny fakes where they are not installed."""
+here in those libraries' layouts (with `datasets` / `h5py`; those tests skip where the packages are missing)."""
 import importlib.util
 import json
 import pickle
@@ -49,7 +49,11 @@ def test_imitation_npz_round_trip_through_the_data_cli(tmp_path, capsys):
         np.testing.assert_array_equal(got[0], o), np.testing.assert_array_equal(got[1], a)
         np.testing.assert_array_equal(got[2], r)
     assert not demos.terminated.any()
-    rc, _ = _run(["imitation", str(src), str(out), "--env", "pointmass", "--terminal", "termination"], capsys)
+    rc, io = _run(["imitation", str(src), str(out), "--env", "pointmass", "--terminal", "termination"], capsys)
+    assert rc == 2 and io.err.strip() == f"error: {out} exists; pass --overwrite to replace it"
+    assert not data.load(out).terminated.any()  # untouched
+    rc, _ = _run(["imitation", str(src), str(out), "--env", "pointmass", "--terminal", "termination", "--overwrite"],
+                 capsys)
     assert rc == 0 and data.load(out).terminated.all()
 
 
@@ -92,23 +96,22 @@ def test_bad_sources_give_one_error_line(tmp_path, capsys):
     assert "obs" in _run(cases["obs_dim"], capsys)[1].err and not out.exists()
 
 
-def _fake_datasets(monkeypatch, rows_by_dir):
-    """A stand-in for HuggingFace `datasets`: load_from_disk(dir) -> the rows imitation saved (one per trajectory)."""
-    fake = types.ModuleType("datasets")
-    fake.load_from_disk = lambda path: rows_by_dir[str(path)]
-    monkeypatch.setitem(sys.modules, "datasets", fake)
+def _imitation_dir(path, trajs, infos, terminal=None):
+    """imitation >= 1.0's HuggingFace datasets directory (as imitation.data.huggingface_utils writes it)."""
+    datasets = pytest.importorskip("datasets")
+    terminal = [True] * len(trajs) if terminal is None else terminal
+    rows = dict(obs=[o for o, _, _ in trajs], acts=[a for _, a, _ in trajs], infos=infos, terminal=terminal,
+                rews=[r for _, _, r in trajs])
+    datasets.Dataset.from_dict(rows).save_to_disk(str(path))
 
 
-def test_imitation_datasets_directory_reads_time_limits_from_the_infos(tmp_path, capsys, monkeypatch):
+def test_imitation_datasets_directory_reads_time_limits_from_the_infos(tmp_path, capsys):
     src, out = tmp_path / "hf", tmp_path / "demos.npz"
-    src.mkdir()
     trajs = _trajectories(lengths=(4, 6))
     # jsonpickle strings as imitation writes them; the first episode hit the time limit, the second terminated.
     infos = [['{}'] * 3 + ['{"TimeLimit.truncated": true, "terminal_observation": {"py/object": "numpy.ndarray"}}'],
              ['{}'] * 5 + ['{"TimeLimit.truncated": false}']]
-    rows = [{"obs": o.tolist(), "acts": a.tolist(), "infos": inf, "terminal": True, "rews": r.tolist()}
-            for (o, a, r), inf in zip(trajs, infos)]
-    _fake_datasets(monkeypatch, {str(src): rows})
+    _imitation_dir(src, trajs, infos)
     rc, io = _run(["imitation", str(src), str(out), "--env", "pointmass"], capsys)
     assert rc == 0, io.err
     demos = data.load(out, env="pointmass")
@@ -116,38 +119,25 @@ def test_imitation_datasets_directory_reads_time_limits_from_the_infos(tmp_path,
     np.testing.assert_allclose(demos.episode(1)[0], trajs[1][0])
 
 
+def _stub_packages(tmp_path, monkeypatch, body, *names):
+    """Packages `names` whose import runs `body`, first on the reader child's PYTHONPATH."""
+    stubs = tmp_path / "stubs"
+    for name in names:
+        (stubs / name).mkdir(parents=True)
+        (stubs / name / "__init__.py").write_text(body)
+    monkeypatch.setenv("PYTHONPATH", str(stubs))
+
+
 def test_missing_optional_packages_are_named_in_one_line(tmp_path, capsys, monkeypatch):
-    monkeypatch.setitem(sys.modules, "datasets", None)  # import fails as if not installed
-    monkeypatch.setitem(sys.modules, "h5py", None)
+    _stub_packages(tmp_path, monkeypatch, "raise ImportError('not installed')", "pyarrow", "h5py")
     (tmp_path / "hf").mkdir()
+    (tmp_path / "hf" / "data-00000-of-00001.arrow").write_bytes(b"\xff" * 16)
     (tmp_path / "mn" / "data").mkdir(parents=True)
     (tmp_path / "mn" / "data" / "main_data.hdf5").write_bytes(b"\x89HDF\r\n\x1a\n")
-    for argv, package in ((["imitation", str(tmp_path / "hf")], "datasets"), (["minari", str(tmp_path / "mn")], "h5py")):
+    for argv, package in ((["imitation", str(tmp_path / "hf")], "pyarrow"), (["minari", str(tmp_path / "mn")], "h5py")):
         rc, io = _run([*argv, str(tmp_path / "o.npz"), "--env", "pointmass"], capsys)
-        assert rc == 2 and f"'{package}' package" in io.err and len(io.err.strip().splitlines()) == 1
-
-
-class _FakeH5:
-    """h5py.File over an npz whose keys are 'episode_<i>/<field>': groups and datasets as Minari writes them."""
-
-    def __init__(self, path, mode="r"):
-        with np.load(path) as z:
-            self._groups = {}
-            for key in z.files:
-                group, field = key.split("/")
-                self._groups.setdefault(group, {})[field] = z[key]
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
-
-    def keys(self):
-        return self._groups.keys()
-
-    def __getitem__(self, name):
-        return self._groups[name]
+        assert rc == 2 and f"'{package}' package" in io.err and "mairl_jax[import]" in io.err
+        assert len(io.err.strip().splitlines()) == 1 and argv[1] in io.err
 
 
 def _minari_episodes(seed=0):
@@ -163,38 +153,102 @@ def _minari_episodes(seed=0):
 
 def _check_minari(demos, episodes):
     assert demos.ep_len.tolist() == [5, 4, 3]
-    assert demos.terminated.tolist() == [True, False, False]  # a time limit wins: not a terminal state
+    assert demos.terminated.tolist() == [True, False, True]  # terminated and truncated: a termination
     for i, ep in enumerate(episodes):
         np.testing.assert_array_equal(demos.episode(i)[0], ep["observations"])
         np.testing.assert_array_equal(demos.episode(i)[1], ep["actions"])
 
 
-def test_minari_hdf5_layout(tmp_path, capsys, monkeypatch):
-    episodes = _minari_episodes()
-    root = tmp_path / "pointmass-expert-v0" / "data"
-    root.mkdir(parents=True)
-    flat = {f"episode_{i}/{k}": v for i, ep in enumerate(episodes) for k, v in ep.items()}
-    with open(root / "main_data.hdf5", "wb") as f:  # same layout, npz bytes: read by the fake h5py below
-        np.savez(f, **flat)
-    monkeypatch.setitem(sys.modules, "h5py", types.SimpleNamespace(File=_FakeH5))
-    out = tmp_path / "demos.npz"
-    rc, io = _run(["minari", str(tmp_path / "pointmass-expert-v0"), str(out), "--env", "pointmass"], capsys)
-    assert rc == 0, io.err
-    _check_minari(data.load(out, env="pointmass"), episodes)
-
-
-@pytest.mark.skipif(importlib.util.find_spec("h5py") is None, reason="h5py not installed: the fake-h5py test covers the layout")
-def test_minari_real_hdf5_file(tmp_path, capsys):
-    import h5py
-
-    episodes = _minari_episodes(seed=3)
-    path = tmp_path / "main_data.hdf5"
+def _minari_hdf5(path, episodes, attrs=None):
+    """A Minari HDF5 file: groups episode_<i> of datasets, root attrs (Minari 0.4 kept env_spec there)."""
+    h5py = pytest.importorskip("h5py")
     with h5py.File(path, "w") as f:
+        f.attrs.update(attrs or {})
         for i, ep in enumerate(episodes):
             g = f.create_group(f"episode_{i}")
             for k, v in ep.items():
                 g.create_dataset(k, data=v)
+    return path
+
+
+def _minari_dir(root, episodes, env_id=None):
+    """A Minari >= 0.5 dataset directory: data/main_data.hdf5 and data/metadata.json (env_spec a JSON string)."""
+    (root / "data").mkdir(parents=True)
+    _minari_hdf5(root / "data" / "main_data.hdf5", episodes)
+    meta = {"dataset_id": "test/pointmass-v0", "data_format": "hdf5", "total_episodes": len(episodes)}
+    if env_id:
+        meta["env_spec"] = json.dumps({"id": env_id, "entry_point": "gymnasium.envs.mujoco:Env", "kwargs": {}})
+    (root / "data" / "metadata.json").write_text(json.dumps(meta))
+    return root
+
+
+def test_minari_real_hdf5_file(tmp_path, capsys):
+    episodes = _minari_episodes(seed=3)
+    path = _minari_hdf5(tmp_path / "main_data.hdf5", episodes)
     out = tmp_path / "demos.npz"
     rc, io = _run(["minari", str(path), str(out), "--env", "pointmass"], capsys)
     assert rc == 0, io.err
     _check_minari(data.load(out), episodes)
+
+
+def test_minari_terminated_and_truncated_is_a_termination_and_early_ends_are_refused(tmp_path, capsys):
+    episodes = _minari_episodes()
+    src = _minari_dir(tmp_path / "ds", episodes)
+    rc, io = _run(["minari", str(src), str(tmp_path / "a.npz"), "--env", "pointmass"], capsys)
+    assert rc == 0, io.err
+    assert data.load(tmp_path / "a.npz").terminated.tolist()[2] is True
+    episodes[1]["truncations"][1] = True  # ends in the middle: not an episode as Minari writes them
+    bad = _minari_hdf5(tmp_path / "bad.hdf5", episodes)
+    rc, io = _run(["minari", str(bad), str(tmp_path / "b.npz"), "--env", "pointmass"], capsys)
+    assert rc == 2 and len(io.err.strip().splitlines()) == 1 and "episode_1" in io.err and str(bad) in io.err
+    assert not (tmp_path / "b.npz").exists()
+
+
+def test_the_source_env_id_must_be_the_env_unless_forced(tmp_path, capsys):
+    assert data_import.our_env_for("Walker2d-v4") == "walker2d"
+    assert data_import.our_env_for("mujoco/HalfCheetah-v5") == "halfcheetah"
+    assert data_import.our_env_for("InvertedDoublePendulum-v4") == "inverted_double_pendulum"
+    assert data_import.our_env_for("CartPole-v1") is None
+    src = _minari_dir(tmp_path / "walker", _minari_episodes(), env_id="Walker2d-v4")
+    out = tmp_path / "demos.npz"
+    rc, io = _run(["minari", str(src), str(out), "--env", "pointmass"], capsys)
+    lines = io.err.strip().splitlines()
+    assert rc == 2 and len(lines) == 1 and "'Walker2d-v4'" in lines[0] and "--force-env" in lines[0], io.err
+    assert str(src) in lines[0] and not out.exists()
+    rc, io = _run(["minari", str(src), str(out), "--env", "pointmass", "--force-env"], capsys)
+    assert rc == 0, io.err
+    old = tmp_path / "old.hdf5"  # Minari 0.4: env_spec in the file's attrs
+    _minari_hdf5(old, _minari_episodes(), attrs={"env_spec": json.dumps({"id": "Hopper-v4"})})
+    rc, io = _run(["minari", str(old), str(tmp_path / "o.npz"), "--env", "pointmass"], capsys)
+    assert rc == 2 and "'Hopper-v4' (our 'hopper')" in io.err
+
+
+def test_implausible_values_and_lengths_are_refused(tmp_path, capsys):
+    episodes = _minari_episodes()
+    episodes[1]["observations"][2, 3] = 3e9  # a flipped exponent byte
+    rc, io = _run(["minari", str(_minari_hdf5(tmp_path / "big.hdf5", episodes)), str(tmp_path / "o.npz"),
+                   "--env", "pointmass"], capsys)
+    assert rc == 2 and "episode 1, field 'obs'" in io.err and "3e+09" in io.err and len(io.err.splitlines()) == 1
+    long = _minari_episodes()
+    n = 51  # pointmass's time limit is 50 steps
+    o, a, r = _trajectories(lengths=(n,))[0]
+    long[0] = dict(observations=o, actions=a, rewards=r, terminations=np.zeros(n, bool), truncations=np.eye(n)[-1] > 0)
+    rc, io = _run(["minari", str(_minari_hdf5(tmp_path / "long.hdf5", long)), str(tmp_path / "o.npz"),
+                   "--env", "pointmass"], capsys)
+    assert rc == 2 and "episode 0, field 'ep_len'" in io.err and "51" in io.err and not (tmp_path / "o.npz").exists()
+
+
+def test_write_errors_name_the_output_not_a_temp_file(tmp_path, capsys):
+    src = tmp_path / "rollouts.npz"
+    _imitation_npz(src, _trajectories(), terminal=[True, True])
+    out = tmp_path / "no_such_dir" / "demos.npz"
+    rc, io = _run(["imitation", str(src), str(out), "--env", "pointmass", "--terminal", "truncation"], capsys)
+    assert rc == 2 and io.err.strip() == f"error: cannot write {out}: No such file or directory"
+
+
+def test_physics_check_table_for_envs_that_cannot_be_replayed():
+    demos = data.from_episodes("ant", [(np.zeros((3, 27)), np.zeros((2, 8)), np.zeros(2), False)])
+    line = data_import.physics_check("src.hdf5", "ant", demos, "Ant-v4")
+    assert line.startswith("warning: src.hdf5: physics not checked") and "Ant-v4" in line and "1 iteration" in line
+    assert "\n" not in line
+    assert data_import.physics_check("src", "pointmass", demos, None) is None  # no gymnasium counterpart
