@@ -34,12 +34,13 @@ PRESETS = typing.get_args(typing.get_type_hints(Config)["preset"])
 
 
 def auto_preset(env: str) -> str:
-    """`paper` on a GPU or for the GridWorld family (it has no cpu preset); `cpu` for control envs on a CPU."""
+    """`paper` for the GridWorld family (its only full-size preset); for control envs ours sized for the device:
+    `gpu` on an accelerator, `cpu` on a CPU."""
     if env_family(env) == "gridworld":
         return "paper"
     import jax
 
-    return "paper" if jax.default_backend() == "gpu" else "cpu"
+    return "cpu" if jax.default_backend() == "cpu" else "gpu"
 
 
 def parse(argv: list[str]) -> Config:

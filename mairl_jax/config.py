@@ -28,6 +28,12 @@ class PolicyConfig:
     `tanh`: tanh-squashed Gaussian (log pi of an expert action at +-1 is about -60 per component);
     `none`: plain Gaussian, actions beyond the box are passed on (the env clips); `auto`: per dimension, `clip`
     where some expert action lies at the bound, `tanh` where all are interior (policy.expert_at_bound)."""
+    entropy_estimator: Literal["closed_form", "pathwise"] = "closed_form"
+    """Continuous envs, clipped dimensions (action_bound `clip`, or `auto` where it clips): the term of the pathwise
+    objective's -alpha log pi. `closed_form`: the censored Gaussian's entropy H(mu(s), sigma(s)) at the replayed
+    state (E[-log pi] exactly, with an unbiased gradient; policy.censored_entropy); `pathwise`: the sample's
+    -log pi, whose pathwise derivative misses the jump of log pi at the bound (biased; what runs before the field
+    used). tanh / none / Bernoulli dimensions and D's logit always use the sample log pi."""
     mean_frame: Literal["expert", "none"] = "none"
     """Continuous envs: `expert` puts the Gaussian mean in the expert's action frame, mu = c + s * m(obs) with c,
     s the expert's action mean and std (fixed at init), so an Adam step moves the mean in units of the expert's
@@ -160,6 +166,10 @@ class TrainConfig:
     """Pathwise gradient: model Jacobians on real values, rollouts inside F, or through the simulator."""
     truncation: int = 0
     """Cut the state gradient every k steps (0 = never inside a segment)."""
+    discount_restart: Literal["episode", "block"] = "episode"
+    """Where the pathwise objective's discount gamma^k restarts at k = 0: `episode`, at episode starts only (a
+    100-step window of 10-step blocks weighs its last block gamma^90); `block`, also at every truncation cut (each
+    block weighs its first step 1, as the authors' code). model / imagined / sim modes."""
     gate: float = 0.0
     """Cut the model gradient at a step whose normalised one-step error |s' - F| exceeds this (0 = off)."""
     imagined_horizon: int = 10
@@ -187,6 +197,9 @@ class TrainConfig:
     """Chunks between checkpoints (a final one is always written)."""
     eval_episodes: int = 100
     """Evaluation episodes per evaluation (final evaluation and learning curve)."""
+    eval_every: int = 1
+    """Chunks between learning-curve evaluations (each scores the sampled and the mean action in one program);
+    the last chunk and the final evaluation always run. An evaluation is episode_length sequential env steps."""
     keep_checkpoints: int = 3
     """Most recent checkpoints kept (plus the best by evaluation return)."""
     fault_nan_grad_from: int = -1
@@ -203,8 +216,10 @@ class Config:
     """Training seed: the run depends on it alone."""
     reward_input: Literal["s", "s,a"] = "s"
     """Inputs of the learned reward g: state only (transfers) or state-action."""
-    preset: Literal["paper", "tiny", "cpu"] = "paper"
-    """Defaults: the paper's configuration, a CI-sized one, or one sized for a CPU."""
+    preset: Literal["paper", "ours", "cpu", "gpu", "tiny"] = "paper"
+    """Defaults: `paper` the paper's MAIRL and configuration; `ours` the paper's sizes with our measured additions
+    (variants.DEVIATIONS); `cpu` / `gpu` ours sized for a 2-core CPU / an accelerator; `tiny` a CI-sized one.
+    Unset: `cpu` or `gpu` by the device for continuous envs, `paper` for GridWorld."""
     run_dir: Optional[str] = None
     """Run directory (config.json, metrics.jsonl, checkpoints/, plots, summary.json). Default runs/<env>-<algo>-s<seed>."""
     demos: Optional[str] = None
@@ -261,29 +276,40 @@ def preset_config(env: str, preset: str, **top) -> Config:
             disc = dataclasses.replace(disc, batch=128)
             dyn = dataclasses.replace(dyn, batch=128, d_model=32, lr=3e-3, updates_per_iter=4)
         return Config(env=env, preset=preset, policy=pol, disc=disc, dynamics=dyn, train=train, **top)
-    # Continuous control (brax): the paper's sizes (T = 100, B = 512, 1M buffer, alpha = 0.1) on a GPU, smaller
-    # batches on a CPU. Not in the paper: 10-step gradient segments (the authors' code), K_F = 10 model updates
-    # per iteration (one is far too few for useful Jacobians), and 50-iteration chunks because each learning-curve
-    # evaluation is 1000 sequential env steps, as long as ten iterations of collection.
-    # Measured on pointmass (docs/DESIGN.md, experiments/ablate.py): alpha = 1 (AIRL's optimum; the paper's 0.1
-    # let the policy collapse onto D's errors) and 4 pathwise updates per iteration at lr 1e-3.
-    train = TrainConfig(num_envs=256, horizon=100, iterations=1000, warmup_iters=10, gamma=0.99, truncation=10,
-                        buffer_size=1_000_000, eval_episodes=100, iters_per_chunk=50, checkpoint_every=2,
-                        entropy_weight=1.0)
-    # The expert term at the game's weight (MAIRL only: the baselines' D has no log pi, or they are not pathwise):
-    # it lifted MAIRL(s,a) on UR5 reach / grasp and HalfCheetah, pointmass unchanged (docs/DESIGN.md).
+    return _continuous_preset(env, preset, top)
+
+
+# Continuous control. `paper`: the paper's MAIRL and sizes, nothing of ours (N 256, T 100, B 512, 1M buffer,
+# alpha 0.1, one F / D / policy update per iteration) plus the authors' code's 10-step gradient segments with
+# the discount restarted in each. `ours`: the paper's sizes with every addition of ours that measured better
+# (variants.DEVIATIONS lists them, docs/DESIGN.md their effects). `cpu` / `gpu`: ours sized for a 2-core CPU /
+# a latency-bound accelerator (docs/DESIGN.md, cost model). `tiny`: ours at CI size.
+def _continuous_preset(env: str, preset: str, top: dict) -> Config:
+    paper_train = TrainConfig(num_envs=256, horizon=100, iterations=1000, warmup_iters=10, gamma=0.99,
+                              truncation=10, buffer_size=1_000_000, eval_episodes=100, iters_per_chunk=50,
+                              checkpoint_every=2, entropy_weight=0.1, norm_floor="none", discount_restart="block")
+    if preset == "paper":
+        return Config(env=env, preset=preset, train=paper_train, demo_episodes=50, demo_steps=1000,
+                      policy=PolicyConfig(entropy_estimator="closed_form"), **top)
+    # Ours, measured on pointmass (experiments/ablate.py): alpha = 1 (AIRL's optimum; 0.1 let the policy
+    # collapse onto D's errors), 4 pathwise updates per iteration at lr 1e-3, K_F = 10 (one F update per
+    # iteration leaves F's Jacobians useless for hundreds of iterations), K_D = 2, the exploration floor of the
+    # normaliser, the expert action frame and the expert term (MAIRL only; the baselines' D has no log pi or
+    # they are not pathwise).
+    train = dataclasses.replace(paper_train, entropy_weight=1.0, norm_floor="exploration", discount_restart="episode")
     expert_term = 1.0 if top.get("algo", "mairl") == "mairl" else 0.0
-    cfg = Config(env=env, preset=preset, train=train, demo_episodes=50, demo_steps=1000,
-                 policy=PolicyConfig(lr=1e-3, updates_per_iter=4, mean_frame="expert", action_bound="auto",
-                                     binary_actions="env", expert_term_weight=expert_term),
+    policy = PolicyConfig(lr=1e-3, updates_per_iter=4, mean_frame="expert", action_bound="auto", binary_actions="env",
+                          expert_term_weight=expert_term, entropy_estimator="closed_form")
+    cfg = Config(env=env, preset=preset, train=train, demo_episodes=50, demo_steps=1000, policy=policy,
                  dynamics=DynamicsConfig(lr=3e-4, updates_per_iter=10), disc=DiscConfig(updates_per_iter=2), **top)
-    if preset == "cpu":  # K_F = 5: same returns as 10 on pointmass, a third less time per iteration. 3000 iterations
-        # (2.4M env steps) take ~25 min on 2 cores with the native MuJoCo backend; its evaluations are cheap.
-        cfg = dataclasses.replace(cfg, train=dataclasses.replace(
+    if preset == "cpu":  # K_F = 5: same returns as 10 on pointmass, a third less time per iteration
+        return dataclasses.replace(cfg, train=dataclasses.replace(
             train, num_envs=16, horizon=50, iterations=3000, buffer_size=200_000, eval_episodes=10, iters_per_chunk=20),
             dynamics=dataclasses.replace(cfg.dynamics, updates_per_iter=5))
+    if preset == "gpu":
+        return gpu_sized(cfg)
     if preset == "tiny":
-        cfg = dataclasses.replace(
+        return dataclasses.replace(
             cfg,
             train=dataclasses.replace(train, num_envs=4, horizon=8, iterations=4, warmup_iters=2, buffer_size=4096,
                                       eval_episodes=2, iters_per_chunk=2, checkpoint_every=1),
@@ -291,6 +317,27 @@ def preset_config(env: str, preset: str, **top) -> Config:
             dynamics=dataclasses.replace(cfg.dynamics, batch=32, d_model=16, updates_per_iter=1),
         )
     return cfg
+
+
+# The accelerator sizes (docs/DESIGN.md, "Cost model"): one batched MJX step costs about the same for 256 or
+# 2,048 envs, so an iteration is T sequential steps whatever N is. Hence many envs and one 10-step gradient
+# segment per iteration (T = the truncation), and more learning per iteration from the larger batch: U pathwise
+# updates on disjoint env shares, more and larger D / F minibatches. Learning-curve evaluations (1000
+# sequential steps each) run every few chunks; the final evaluation is the full one.
+GPU_SIZES = dict(num_envs=2048, horizon=10, policy_updates=16, disc_updates=4, dyn_updates=20, batch=2048,
+                 iterations=3000, iters_per_chunk=25, eval_every=8)
+
+
+def gpu_sized(cfg: Config, sizes: dict = GPU_SIZES) -> Config:
+    """cfg (ours) at the accelerator sizes of `sizes` (GPU_SIZES)."""
+    s = sizes
+    train = dataclasses.replace(cfg.train, num_envs=s["num_envs"], horizon=s["horizon"], truncation=s["horizon"],
+                                iterations=s["iterations"], iters_per_chunk=s["iters_per_chunk"], checkpoint_every=4,
+                                buffer_size=1_024_000, eval_every=s["eval_every"])
+    return dataclasses.replace(
+        cfg, train=train, policy=dataclasses.replace(cfg.policy, updates_per_iter=s["policy_updates"]),
+        disc=dataclasses.replace(cfg.disc, updates_per_iter=s["disc_updates"], batch=s["batch"]),
+        dynamics=dataclasses.replace(cfg.dynamics, updates_per_iter=s["dyn_updates"], batch=s["batch"]))
 
 
 def to_dict(cfg: Config) -> dict:

@@ -30,6 +30,27 @@ def episode_returns(env: Env, act_fn: Callable, key: jax.Array, episodes: int) -
     return total
 
 
+def episode_returns_pair(env: Env, act_sampled: Callable, act_mean: Callable, key_sampled: jax.Array,
+                         key_mean: jax.Array, episodes: int) -> tuple[jax.Array, jax.Array]:
+    """episode_returns of two act_fns in ONE program: (sampled [episodes], mean [episodes]), each with the keys
+    that episode_returns(env, act_fn, key, episodes) would use. On an accelerator an env step costs about the
+    same for E or 2E envs, so both scores cost one evaluation's sequential steps."""
+    keys = [jax.random.split(k) for k in (key_sampled, key_mean)]
+    states = jax.vmap(env.reset)(jnp.concatenate([jax.random.split(k[0], episodes) for k in keys]))
+    act_keys = jnp.stack([jax.random.split(k[1], env.spec.episode_length) for k in keys], 1)  # [T, 2, 2]
+
+    def step(carry, k):
+        states, alive, total = carry
+        act = jnp.concatenate([act_sampled(states.obs[:episodes], k[0]), act_mean(states.obs[episodes:], k[1])])
+        states, out = jax.vmap(env.step)(states, act)
+        total = total + alive * out.reward
+        return (states, alive * (1.0 - jnp.maximum(out.term, out.trunc)), total), None
+
+    init = (states, jnp.ones(2 * episodes), jnp.zeros(2 * episodes))
+    (_, _, total), _ = jax.lax.scan(step, init, act_keys)
+    return total[:episodes], total[episodes:]
+
+
 def policy_act_fn(policy, params, norm, deterministic: bool) -> Callable:
     """act_fn for episode_returns from a Policy: the mean/most likely action, or a sample."""
     if deterministic:

@@ -66,27 +66,29 @@ def read_jsonl(path: Path) -> list[dict]:
 
 
 # Shown in the progress line when a row has them (short names: the line must stay readable).
-PROGRESS_KEYS = {"return_mean": "ret", "reward_pearson": "pearson", "disc_loss": "d_loss", "disc_acc_expert": "d_acc_e",
+PROGRESS_KEYS = {"return_mean": "ret", "return_mean_action": "ret_mean_act", "reward_pearson": "pearson", "disc_loss": "d_loss", "disc_acc_expert": "d_acc_e",
                  "disc_acc_policy": "d_acc_p", "r_hat_corr": "r_corr", "policy_entropy": "ent", "model_err_1": "f_err1",
                  "model_err_k": "f_errk", "grad_norm": "|g|", "ppo_entropy": "ent", "nonfinite": "nonfinite"}
 
 
 class Progress:
-    """One console line per chunk: iteration, iterations/s, ETA and the diagnostics of PROGRESS_KEYS."""
+    """One console line per chunk: iteration, iterations/s and ETA (training time: compile excluded), the wall
+    time so far with the compile seconds apart, and the diagnostics of PROGRESS_KEYS."""
 
-    def __init__(self, total: int, start: int, stream=None):
-        """stream: where lines go (None = the sys.stdout current at each print, so capture and redirection work)."""
-        self.total, self.start, self.t0, self.stream = total, start, time.time(), stream
+    def __init__(self, total: int, start: int, stream=None, compile_s: float = 0.0):
+        """stream: where lines go (None = the sys.stdout current at each print, so capture and redirection work).
+        compile_s: seconds spent compiling (set by the loop once the chunk is compiled)."""
+        self.total, self.start, self.t0, self.stream, self.compile_s = total, start, time.time(), stream, compile_s
 
     def update(self, iteration: int, row: dict) -> None:
         """row: a metrics row (the keys of PROGRESS_KEYS that it has are printed)."""
-        done = iteration - self.start
-        rate = done / max(time.time() - self.t0, 1e-9)
+        done, wall = iteration - self.start, time.time() - self.t0
+        rate = done / max(wall - self.compile_s, 1e-9)
         eta = (self.total - iteration) / rate if rate > 0 else math.inf
         shown = " ".join(f"{name}={row[k]:.3g}" for k, name in PROGRESS_KEYS.items()
                          if isinstance(row.get(k), (int, float)))
-        print(f"[{iteration}/{self.total}] {rate:.2f} it/s ETA {_fmt(eta)} {shown}", file=self.stream or sys.stdout,
-              flush=True)
+        print(f"[{iteration}/{self.total}] {rate:.2f} it/s ETA {_fmt(eta)} wall {_fmt(wall)} (compile "
+              f"{self.compile_s:.0f}s) {shown}", file=self.stream or sys.stdout, flush=True)
 
 
 def _fmt(seconds: float) -> str:

@@ -96,6 +96,23 @@ class Harness:
             env, self.act_fn(s, deterministic), k, episodes))
         return fn(state, key)
 
+    def returns_pair(self, env, state, key_sampled, key_mean, episodes: int):
+        """(sampled [episodes], mean action [episodes]) returns, in one program (evaluate.episode_returns_pair)."""
+        fn = self._jitted(env, (episodes, "pair"), lambda: lambda s, k1, k2: evaluate.episode_returns_pair(
+            env, self.act_fn(s, False), self.act_fn(s, True), k1, k2, episodes))
+        return fn(state, key_sampled, key_mean)
+
+    def compiled_chunk(self, state) -> tuple[Callable, float]:
+        """(state -> chunk(state), compile seconds): the program's chunk compiled ahead of time for `state`, so
+        compile time is measured apart from training; harnesses without a jitted program give (chunk, 0.0)."""
+        fn = getattr(self.program, "chunk", None)
+        if not hasattr(fn, "lower"):
+            return self.chunk, 0.0
+        t0 = time.time()
+        compiled = fn.lower(state, self.program.data).compile()
+        data = self.program.data
+        return (lambda s: compiled(s, data)), time.time() - t0
+
     def episode(self, env, state, key):
         """One mean-action episode's env states [episode_length, ...] (for brax's html viewer)."""
         fn = self._jitted(env, ("episode",), lambda: lambda s, k: evaluate.record_episode(
@@ -180,22 +197,24 @@ def compiling_message(cfg: Config) -> str:
             f"x {t.horizon} steps); progress follows each chunk")
 
 
-def drive(t, state, step: Callable, iteration: Callable[[Any], int], on_chunk: Callable, save: Optional[Callable],
-          message: str = ""):
-    """Runs chunks until t.iterations. Returns (state, seconds spent).
+def drive(t, state, prepare: Callable, iteration: Callable[[Any], int], on_chunk: Callable, save: Optional[Callable],
+          message: str = "", clock0: Optional[float] = None):
+    """Runs chunks until t.iterations. Returns (state, seconds spent since clock0, default the call).
 
-    `message` is printed once the signal handlers are in place (from then on SIGTERM/SIGINT checkpoint).
+    `message` is printed once the signal handlers are in place (from then on SIGTERM/SIGINT checkpoint); then
+    prepare(state) -> step compiles the chunk (ahead of time, so compile time is apart from the first chunk's).
 
     step(state) -> (state, metrics); on_chunk(state, metrics, iteration, elapsed()) -> score writes the rows and
     the progress line and may raise (RunError: halt); save(iteration, state, score) (None: no checkpoints) runs
     every t.checkpoint_every chunks, after the last one, when the budget is spent and on SIGTERM/SIGINT, which
     then raise KeyboardInterrupt.
     """
-    start, n_chunks = time.time(), 0
+    start, n_chunks = time.time() if clock0 is None else clock0, 0
     elapsed = lambda: time.time() - start
     with stop_signals() as stop:
         if message:
             print(message, flush=True)
+        step = prepare(state) if iteration(state) < t.iterations else None
         while iteration(state) < t.iterations:
             state, m = step(state)
             n_chunks += 1
@@ -213,10 +232,17 @@ def drive(t, state, step: Callable, iteration: Callable[[Any], int], on_chunk: C
 
 
 def metrics_row(iteration: int, env_steps: int, chunk_metrics: dict, returns, wall_s: float, extra: dict) -> dict:
-    """One metrics.jsonl row after a chunk: counters, eval return, the chunk's last-iteration metrics, extras."""
-    return {"iteration": int(iteration), "env_steps": int(env_steps), "wall_s": wall_s,
-            "return_mean": float(np.mean(returns)), **{k: float(np.asarray(v)[-1]) for k, v in chunk_metrics.items()},
-            **extra}
+    """One metrics.jsonl row after a chunk: counters, eval returns (returns: (sampled [E], mean action [E]), or
+    None between evaluations), the chunk's last-iteration metrics, extras."""
+    scores = {} if returns is None else {"return_mean": float(np.mean(returns[0])),
+                                         "return_mean_action": float(np.mean(returns[1]))}
+    return {"iteration": int(iteration), "env_steps": int(env_steps), "wall_s": wall_s, **scores,
+            **{k: float(np.asarray(v)[-1]) for k, v in chunk_metrics.items()}, **extra}
+
+
+def eval_due(t, iteration: int) -> bool:
+    """Whether the chunk ending at `iteration` is evaluated: every t.eval_every chunks, and the last one."""
+    return (iteration // t.iters_per_chunk) % t.eval_every == 0 or iteration >= t.iterations
 
 
 def recovers_reward(env, harness: Harness) -> bool:
@@ -258,43 +284,59 @@ def train(cfg: Config, env, demos, harness: Harness) -> dict:
     """Trains (or resumes from run_dir/checkpoints) to cfg.train.iterations, evaluates, writes the run files."""
     t = cfg.train
     check_schedule(cfg)
+    clock0 = time.time()
     key_init, key_eval = jax.random.split(jax.random.PRNGKey(cfg.seed))
     # jit (inside harness.init): op-by-op MJX resets of N envs take over a minute on a CPU
     state, store, sink, wall0 = resume(cfg, harness.init(key_init))
     # the stream is looked up now: Progress's default is the sys.stdout of import time (not a later redirection)
     eval_env, progress = harness.scoring_env(env), Progress(t.iterations, int(state.iteration), sys.stdout)
 
+    def prepare(state):
+        step, progress.compile_s = harness.compiled_chunk(state)
+        return step
+
     def on_chunk(state, m, it, elapsed):
-        returns = np.asarray(harness.returns(eval_env, state, jax.random.fold_in(key_eval, it), t.eval_episodes, False))
+        returns = None
+        if eval_due(t, it):
+            keys = jax.random.split(jax.random.fold_in(key_eval, it))
+            returns = [np.asarray(r) for r in harness.returns_pair(eval_env, state, *keys, t.eval_episodes)]
         row = chunk_row(cfg, env, harness, state, m, returns, wall0 + elapsed())
         sink.write(row)
         progress.update(it, row)
         check_halt(t, harness, state, row, store)
-        return row["return_mean"]
+        return row.get("return_mean")
 
     try:
-        state, _ = drive(t, state, harness.chunk, lambda s: int(s.iteration), on_chunk,
-                         lambda it, s, score: save_checkpoint(store, it, s, score), compiling_message(cfg))
-        return finalize(cfg, env, demos, state, harness, sink.rows, key_eval)
+        state, _ = drive(t, state, prepare, lambda s: int(s.iteration), on_chunk,
+                         lambda it, s, score: save_checkpoint(store, it, s, score), compiling_message(cfg), clock0)
+        return finalize(cfg, env, demos, state, harness, sink.rows, key_eval, compile_s=progress.compile_s)
     finally:
         store.close()
         sink.close()
 
 
 # --- the end of a run ------------------------------------------------------------------------------------------
-def finalize(cfg: Config, env, demos, state, harness: Harness, rows: list, key_eval) -> dict:
-    """Final evaluation (stochastic and mean action), plots and summary.json; returns the summary."""
+def final_eval_keys(key_eval):
+    """(reference, sampled, mean action) keys of the final evaluation."""
+    return jax.random.split(jax.random.fold_in(key_eval, 10**6), 3)
+
+
+def finalize(cfg: Config, env, demos, state, harness: Harness, rows: list, key_eval, returns=None,
+             compile_s: float = 0.0) -> dict:
+    """Final evaluation (sampled and mean action; `returns` = (sampled [E], mean [E]) when already computed, as
+    the sweep does for all seeds at once), plots and summary.json; returns the summary."""
     t, run_dir = cfg.train, Path(cfg.run_dir)
     eval_env = harness.scoring_env(env)
-    k_ref, k_sto, k_det = jax.random.split(jax.random.fold_in(key_eval, 10**6), 3)
+    k_ref, k_sto, k_det = final_eval_keys(key_eval)
     expert_ret, random_ret = reference_returns(cfg, eval_env, demos, k_ref)
-    ret = {det: np.asarray(harness.returns(eval_env, state, k, t.eval_episodes, det))
-           for det, k in ((False, k_sto), (True, k_det))}
+    if returns is None:
+        returns = harness.returns_pair(eval_env, state, k_sto, k_det, t.eval_episodes)
+    ret = {False: np.asarray(returns[0]), True: np.asarray(returns[1])}
     norm = lambda r: float((r - random_ret) / (expert_ret - random_ret))
     summary = {
         "env": cfg.env, "algo": cfg.algo, "reward_input": cfg.reward_input, "seed": cfg.seed,
         "iterations": int(state.iteration), "env_steps": int(state.env_steps),
-        "wall_s": rows[-1]["wall_s"] if rows else 0.0,
+        "wall_s": rows[-1]["wall_s"] if rows else 0.0, "compile_s": compile_s,
         "return_mean": float(ret[False].mean()), "return_std": float(ret[False].std()),
         "return_mean_action": float(ret[True].mean()),
         "expert_return": expert_ret, "random_return": random_ret,

@@ -19,8 +19,8 @@ loop is `loop.drive` with loop's rows, halt check, checkpoints, budget, signals 
 * a seed count that is not a multiple of the device count is PADDED: seeds S..S_pad-1 are computed with the
   others (they are ordinary seeds, so the real seeds are unaffected) and dropped; the log says which.
 * `--devices N` uses only the first N devices (single process); default all of them.
-* `--compile-cache DIR|off`: the persistent compilation cache (default DIR/.jax_cache, unless
-  JAX_COMPILATION_CACHE_DIR is set): finalize's per-seed evaluation programs and reruns load from it.
+* `--compile-cache DIR|off`: the persistent compilation cache (mairl_jax.compile_cache: default under the
+  user's cache directory, unless JAX_COMPILATION_CACHE_DIR is set): finalize's per-seed evaluation programs and reruns load from it.
 
 Grid: `--grid key=v1,v2` (repeatable; the grid is the Cartesian product) takes dotted Config keys
 (`train.entropy_weight=0.1,1.0`, `disc.lr=1e-3,3e-4`); values are parsed by the CLI exactly like
@@ -57,6 +57,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+import time
 import warnings
 from pathlib import Path
 from typing import Sequence
@@ -100,21 +101,11 @@ def point_config(args: SweepArgs, point: GridPoint):
 
 
 def enable_compile_cache(args: SweepArgs) -> str | None:
-    """The persistent compilation cache (process-wide; called by main only). Returns its directory.
+    """The persistent compilation cache (process-wide; called by main only; compile_cache.enable): the
+    training program and the evaluation programs of a rerun or resume load from it. Returns its directory."""
+    from mairl_jax import compile_cache
 
-    runner.finalize compiles its evaluation programs once per seed; with the cache every seed after the first
-    loads them (measured on GridWorld tiny, CPU: ~12 s -> ~1.5 s per seed), and a rerun or resume skips the
-    training program's compile too. An existing JAX setting (JAX_COMPILATION_CACHE_DIR) is left as it is.
-    """
-    import jax
-
-    if args.compile_cache == "off":
-        return None
-    if args.compile_cache is None and jax.config.jax_compilation_cache_dir:
-        return jax.config.jax_compilation_cache_dir
-    path = args.compile_cache or str(sweep_root(args) / ".jax_cache")
-    jax.config.update("jax_compilation_cache_dir", path)
-    return path
+    return compile_cache.enable(args.compile_cache)
 
 
 def prepare_point_dir(cfg, args: SweepArgs, point: GridPoint, num_computed: int, multi: bool) -> Path:
@@ -156,6 +147,7 @@ def run_point(args: SweepArgs, point: GridPoint) -> dict | None:
     from mairl_jax.logging import Progress
     from mairl_jax.rundir import prepare_run_dir
 
+    clock0 = time.time()
     cfg = point_config(args, point)
     t = cfg.train
     loop.check_schedule(cfg, SweepError)
@@ -188,10 +180,17 @@ def run_point(args: SweepArgs, point: GridPoint) -> dict | None:
     sinks = {k: loop.open_sink(c.run_dir, start_it if restored else None) for k, c in seed_cfgs.items()}
     halted: dict[int, int] = {}
     progress = Progress(t.iterations, start_it, sys.stdout)
+
+    def prepare(state):
+        step, progress.compile_s = program.compiled_step(state)
+        return step
     with_reward = loop.recovers_reward(env, harness)
 
     def on_chunk(state, m, it, elapsed):
-        returns = local_rows(program.eval_returns(state, it))
+        returns = None
+        if loop.eval_due(t, it):
+            sampled, mean = (local_rows(r) for r in program.eval_pair(state, it))
+            returns = {k: (sampled[k], mean[k]) for k in sampled}
         m_rows = {name: local_rows(v) for name, v in m.items()}
         steps = local_rows(state.env_steps)
         streak = local_rows(harness.nonfinite_streak(state)) if harness.nonfinite_streak is not None else {}
@@ -200,15 +199,19 @@ def run_point(args: SweepArgs, point: GridPoint) -> dict | None:
             extra = loop.reward_metrics(seed_cfgs[k], env, harness, program.seed_state(state, k))[0] \
                 if with_reward else {}
             sink, wall0 = sinks[k]
-            sink.write(loop.metrics_row(it, steps[k], {name: v[k] for name, v in m_rows.items()}, returns[k],
-                                        wall0 + now, extra))
+            sink.write(loop.metrics_row(it, steps[k], {name: v[k] for name, v in m_rows.items()},
+                                        None if returns is None else returns[k], wall0 + now, extra))
             reason = loop.halt_reason(t, int(streak[k])) if streak else None
             if reason is not None and k not in halted:
                 halted[k] = it
                 print(f"warning: seed {k}: {reason} at iteration {it}; it keeps training with the others and is "
                       "listed under 'halted'", flush=True)
-        means = _seed_stats({k: float(r.mean()) for k, r in returns.items()}, args.seeds, multi)
-        shown = {"return_mean": means[0], "return_min": means[1], "return_max": means[2]}
+        shown, means = {}, (None,)
+        if returns is not None:
+            means = _seed_stats({k: float(r[0].mean()) for k, r in returns.items()}, args.seeds, multi)
+            mean_action = _seed_stats({k: float(r[1].mean()) for k, r in returns.items()}, args.seeds, multi)
+            shown = {"return_mean": means[0], "return_min": means[1], "return_max": means[2],
+                     "return_mean_action": mean_action[0]}
         for name in ("disc_loss", "dyn_loss", "model_err"):
             if name in m_rows:
                 shown[name] = float(np.mean([m_rows[name][k][-1] for k in local]))
@@ -218,8 +221,8 @@ def run_point(args: SweepArgs, point: GridPoint) -> dict | None:
 
     save = None if store is None else (lambda it, s, score: loop.save_checkpoint(store, it, s, score))
     try:
-        state, train_wall = loop.drive(t, state, program.step, _iteration, on_chunk, save,
-                                       loop.compiling_message(cfg) if jax.process_index() == 0 else "")
+        state, train_wall = loop.drive(t, state, prepare, _iteration, on_chunk, save,
+                                       loop.compiling_message(cfg) if jax.process_index() == 0 else "", clock0)
     finally:
         if store is not None:
             store.close()
@@ -227,8 +230,10 @@ def run_point(args: SweepArgs, point: GridPoint) -> dict | None:
             sink.close()
 
     key_eval = dict(zip(range(program.num_computed), seed_keys(range(program.num_computed))[1]))
+    final = [local_rows(r) for r in program.final_returns(state)]  # every seed in one evaluation program
     for k, seed_state in program.seed_states(state):
-        loop.finalize(seed_cfgs[k], env, demos, seed_state, harness, sinks[k][0].rows, jax.numpy.asarray(key_eval[k]))
+        loop.finalize(seed_cfgs[k], env, demos, seed_state, harness, sinks[k][0].rows, jax.numpy.asarray(key_eval[k]),
+                      returns=(final[0][k], final[1][k]), compile_s=progress.compile_s)
     if multi:
         from jax.experimental import multihost_utils
 
@@ -277,7 +282,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
 
     def checks():
-        args = parse_args(argv)
+        args = parse_args(argv, doc=__doc__)
         points = grid_points(args.grid)  # bad --grid specs fail before anything starts
         maybe_initialize_distributed()
         for point in points:  # every grid point's config and input files, before anything is written

@@ -70,6 +70,7 @@ class SeedSweep:
         self.init = jax.jit(jax.vmap(program.init, in_axes=(0, None)), out_shardings=sh)
         self.chunk = jax.jit(jax.vmap(program.chunk, in_axes=(0, None)), out_shardings=(sh, sh), donate_argnums=0)
         self.evaluate = jax.jit(jax.vmap(self._eval_one, in_axes=(0, 0, None)), out_shardings=sh)
+        self.evaluate_pair = jax.jit(jax.vmap(self._eval_pair), out_shardings=(sh, sh))
 
     @staticmethod
     def _global(x: np.ndarray, sharding):
@@ -85,6 +86,38 @@ class SeedSweep:
 
         return evaluate.episode_returns(self.eval_env, self.harness.act_fn(state, False),
                                         jax.random.fold_in(key_eval, iteration), self.eval_episodes)
+
+    def _eval_pair(self, state, key_sampled, key_mean):
+        """One seed's (sampled [E], mean action [E]) returns in one program (evaluate.episode_returns_pair)."""
+        from mairl_jax import evaluate
+
+        return evaluate.episode_returns_pair(self.eval_env, self.harness.act_fn(state, False),
+                                             self.harness.act_fn(state, True), key_sampled, key_mean,
+                                             self.eval_episodes)
+
+    def eval_pair(self, state, iteration: int):
+        """([S_pad, E], [S_pad, E]) sampled / mean-action returns of every seed with loop.train's chunk keys."""
+        import jax
+
+        keys = jax.vmap(lambda k: jax.random.split(jax.random.fold_in(k, iteration)))(self.key_eval)
+        return self.evaluate_pair(state, keys[:, 0], keys[:, 1])
+
+    def final_returns(self, state):
+        """([S_pad, E], [S_pad, E]): every seed's final evaluation at once, with loop.finalize's keys."""
+        import jax
+
+        from mairl_jax.loop import final_eval_keys
+
+        keys = jax.vmap(final_eval_keys)(self.key_eval)
+        return self.evaluate_pair(state, keys[:, 1], keys[:, 2])
+
+    def compiled_step(self, state):
+        """(state -> one chunk of every seed, compile seconds): the chunk compiled ahead of time."""
+        import time
+
+        t0 = time.time()
+        compiled = self.chunk.lower(state, self.expert).compile()
+        return (lambda s: compiled(s, self.expert)), time.time() - t0
 
     def init_state(self):
         """The vmapped initial state [S_pad, ...], sharded over the seed axis."""
