@@ -10,6 +10,7 @@ probability sigmoid(logit), the logit in the Gaussian mean's slot, sampled strai
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import flax.linen as nn
 import jax
@@ -93,19 +94,36 @@ class Policy:
 
     def act(self, params, obs_n: jax.Array, eps: jax.Array) -> tuple[jax.Array, jax.Array]:
         """Reparameterised action and its log-prob: obs_n [..., do], eps [..., da] -> ([..., da], [...])."""
+        return self.act_terms(params, obs_n, eps)[:2]
+
+    def act_terms(self, params, obs_n: jax.Array, eps: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """(action [..., da], log pi [...], objective log pi [...]) for obs_n [..., do], eps [..., da].
+
+        log pi is the sample's log-prob (D's logit, the rollout, the logged metrics). The objective log pi is what
+        the pathwise policy objective puts in -alpha log pi: its expectation over eps equals E[log pi] and its
+        gradient is unbiased. It is the sample log pi on tanh / none / Bernoulli / discrete dimensions (smooth in
+        the parameters, or straight-through); on clipped dimensions with cfg.entropy_estimator `closed_form` it
+        is -H(mu, sigma), the censored Gaussian's closed-form entropy (censored_entropy) at the same state: the
+        sample log pi jumps at the bound (density inside, tail mass at +-1), so its pathwise derivative misses
+        the boundary term. `pathwise`: the sample log pi there too (biased; reproduces older runs)."""
         if self.discrete:
-            return gumbel_straight_through(self.logits(params, obs_n), eps, self.cfg.gumbel_tau)
+            a, logp = gumbel_straight_through(self.logits(params, obs_n), eps, self.cfg.gumbel_tau)
+            return a, logp, logp
         mu, log_std = self._gaussian(params, obs_n)
         u = mu + jnp.exp(log_std) * eps
         clipped = jnp.clip(u, -1.0, 1.0)
-        per_kind = {"tanh": (jnp.tanh(u), _normal_logpdf(eps, log_std) - _log_tanh_jacobian(u)),
-                    "clip": (clipped, _censored_logp(clipped, mu, log_std)),
-                    "none": (u, _normal_logpdf(eps, log_std))}
-        a, logp = self._per_dimension(params, per_kind)
+        smooth = lambda a, logp: (a, logp, logp)
+        clip_logp = _censored_logp(clipped, mu, log_std)
+        clip_obj = -censored_entropy(mu, log_std) if self.cfg.entropy_estimator == "closed_form" else clip_logp
+        per_kind = {"tanh": smooth(jnp.tanh(u), _normal_logpdf(eps, log_std) - _log_tanh_jacobian(u)),
+                    "clip": (clipped, clip_logp, clip_obj),
+                    "none": smooth(u, _normal_logpdf(eps, log_std))}
+        a, logp, logp_obj = self._per_dimension(params, per_kind)
         if self.binary:
             on, logp_on = binary_straight_through(mu, logistic_from_normal(eps), self.cfg.gumbel_tau)
-            a, logp = jnp.where(self._is_binary, 2.0 * on - 1.0, a), jnp.where(self._is_binary, logp_on, logp)
-        return a, jnp.sum(logp, axis=-1)
+            a = jnp.where(self._is_binary, 2.0 * on - 1.0, a)
+            logp, logp_obj = (jnp.where(self._is_binary, logp_on, x) for x in (logp, logp_obj))
+        return a, jnp.sum(logp, axis=-1), jnp.sum(logp_obj, axis=-1)
 
     def log_prob(self, params, obs_n: jax.Array, action: jax.Array) -> jax.Array:
         """log pi(action | obs): obs_n [..., do], action [..., da] (one-hot if discrete) -> [...]."""
@@ -132,8 +150,8 @@ class Policy:
         return jnp.where(self._is_binary, jnp.where(mu >= 0, 1.0, -1.0), a) if self.binary else a
 
     def _per_dimension(self, params, per_kind: dict):
-        """The (action, per-component log-prob) pair of cfg.action_bound from per_kind {kind: (a, logp)}; `auto`
-        takes each dimension's from `clip` where params['action_box']['clip'] is set, else from `tanh`."""
+        """The (action, per-component log-prob, ...) tuple of cfg.action_bound from per_kind {kind: (a, logp, ...)};
+        `auto` takes each dimension's from `clip` where params['action_box']['clip'] is set, else from `tanh`."""
         if self.cfg.action_bound != "auto":
             return per_kind[self.cfg.action_bound]
         at_bound = jax.lax.stop_gradient(params["action_box"]["clip"]) > 0.5
@@ -205,6 +223,29 @@ def _censored_logp(a: jax.Array, mu: jax.Array, log_std: jax.Array) -> jax.Array
     inside = _normal_logpdf((a - mu) * inv_std, log_std)
     edge = 1.0 - 1e-6
     return jnp.where(a >= edge, upper, jnp.where(a <= -edge, lower, inside))
+
+
+def censored_entropy(mu: jax.Array, log_std: jax.Array) -> jax.Array:
+    """Per-component entropy [..., da] of a = clip(u, -1, 1), u ~ N(mu, sigma^2), under the measure of
+    _censored_logp (Lebesgue inside the box, a point mass at each bound), so H = E[-_censored_logp(a)] exactly:
+        H = -P_lo log P_lo - P_hi log P_hi - int_{-1}^{1} phi_{mu,sigma} log phi_{mu,sigma} dx,
+    with lo = (-1 - mu) / sigma, hi = (1 - mu) / sigma, P_lo = Phi(lo), P_hi = Phi(-hi), Z = Phi(hi) - Phi(lo)
+    and, from the truncated normal's second moment int_lo^hi z^2 phi(z) dz = Z - (hi phi(hi) - lo phi(lo)),
+        -int_{-1}^{1} phi_{mu,sigma} log phi_{mu,sigma} = Z (log sigma + log(2 pi) / 2) + (Z - (hi phi(hi) - lo phi(lo))) / 2.
+    Stable: the masses through log_ndtr (-P log P -> 0 as P -> 0 or 1); lo, hi clipped to +-40 where every
+    term's value and derivative is 0 in float64 (mu far outside the box, or sigma -> 0)."""
+    inv_std = jnp.exp(-log_std)
+    lo = jnp.clip((-1.0 - mu) * inv_std, -40.0, 40.0)
+    hi = jnp.clip((1.0 - mu) * inv_std, -40.0, 40.0)
+    log_p_lo, log_p_hi = jax.scipy.special.log_ndtr(lo), jax.scipy.special.log_ndtr(-hi)
+    # the interior mass from whichever form has no cancellation: both tails small, or both bounds in one tail
+    z_mass = jnp.where(hi < 0.0, jax.scipy.special.ndtr(hi) - jax.scipy.special.ndtr(lo),
+                       jnp.where(lo > 0.0, jax.scipy.special.ndtr(-lo) - jax.scipy.special.ndtr(-hi),
+                                 1.0 - jnp.exp(log_p_lo) - jnp.exp(log_p_hi)))
+    half_log_2pi = 0.5 * math.log(2.0 * math.pi)  # a Python float: float64 inputs stay float64
+    z_pdf = lambda z: z * jnp.exp(-0.5 * z**2 - half_log_2pi)
+    masses = -jnp.exp(log_p_lo) * log_p_lo - jnp.exp(log_p_hi) * log_p_hi
+    return masses + z_mass * (log_std + half_log_2pi) + 0.5 * (z_mass - (z_pdf(hi) - z_pdf(lo)))
 
 
 def _log_tanh_jacobian(u: jax.Array) -> jax.Array:

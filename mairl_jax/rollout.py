@@ -34,6 +34,7 @@ class PathwiseSpec:
     truncation: int = 0  # cut the state gradient every k steps (0 = never)
     gate: float = 0.0  # cut the model gradient where the normalised one-step error exceeds this (0 = off)
     imagined: bool = False  # use F's values instead of the real next states
+    discount_restart: str = "episode"  # gamma^k restarts at episode starts (`episode`) or at every cut too (`block`)
 
 
 def collect(env: Env, policy: Policy, norm: Normalizer, policy_params, env_state: EnvState, key: jax.Array,
@@ -65,7 +66,8 @@ def segment_flags(rollout: Rollout, truncation: int) -> tuple[jax.Array, jax.Arr
 class ReplayFns:
     """The three differentiable maps a replay needs, with parameters bound.
 
-    act(s [N, do], eps [N, da]) -> (a [N, da], logp [N]); next(carry, s, a) -> (carry, s' [N, do]);
+    act(s [N, do], eps [N, da]) -> (a [N, da], logp [N]) or (a, logp, objective logp [N]) (Policy.act_terms: the
+    objective's -alpha log pi uses the third, D-side metrics the second); next(carry, s, a) -> (carry, s' [N, do]);
     f(s, a, s', term [N]) -> [N]; value(s) -> [N], the critic bootstrapped where the state gradient is cut
     (None: no bootstrap, the paper's objective). All take raw (unnormalised) states.
     """
@@ -80,7 +82,7 @@ def network_fns(policy_params, dyn_params, disc_params, norm: Normalizer, policy
                 disc: AirlDiscriminator) -> ReplayFns:
     """The networks themselves (continuous envs)."""
     return ReplayFns(
-        act=lambda s, eps: policy.act(policy_params, norm.obs(s), eps),
+        act=lambda s, eps: policy.act_terms(policy_params, norm.obs(s), eps),
         next=lambda c, s, a: dynamics.predict_next(dyn_params, c, s, a, norm),
         f=lambda s, a, s2, term: disc.f(disc_params, norm.obs(s), norm.act(a), norm.obs(s2), term),
     )
@@ -124,7 +126,9 @@ def bootstrap_flags(rollout: Rollout, cut: jax.Array) -> jax.Array:
 
 def model_objective(fns: ReplayFns, rollout: Rollout, norm: Normalizer, dyn_carry0: jax.Array, spec: PathwiseSpec):
     """Pathwise objective J = (1/N) sum_n sum_t gamma^k (r_hat_t + b_t gamma V(s_hat_{t+1})) (k = steps since the
-    episode started in the segment; b_t = bootstrap_flags, and the V term only when fns.value is set).
+    episode started in the segment, or with spec.discount_restart `block` since the last cut of the state gradient;
+    b_t = bootstrap_flags, and the V term only when fns.value is set). r_hat_t's log pi is the objective log pi of
+    fns.act when it gives one (unbiased entropy gradient); the logged r_hat uses the sample log pi.
 
     fns: the maps with parameters bound (build them inside the loss to differentiate w.r.t. the policy).
     rollout: [T, N]; dyn_carry0: F's initial carry [N, c]. Returns (J [], metrics).
@@ -132,14 +136,15 @@ def model_objective(fns: ReplayFns, rollout: Rollout, norm: Normalizer, dyn_carr
     _, n = rollout.term.shape
     restart, cut = segment_flags(rollout, spec.truncation)
     boot = bootstrap_flags(rollout, cut)
+    discount_from = cut if spec.discount_restart == "block" else restart
 
     def body(carry, x):
         s_hat, dyn_carry, weight = carry
-        tr, restart_t, cut_t, boot_t = x
+        tr, restart_t, cut_t, boot_t, from_t = x
         s_hat = jnp.where(cut_t[:, None], tr.obs, s_hat)
-        weight = jnp.where(restart_t, 1.0, weight)
+        weight = jnp.where(from_t, 1.0, weight)
         dyn_carry = jnp.where(restart_t[:, None], 0.0, dyn_carry)
-        act, logp = fns.act(s_hat, tr.eps)
+        act, logp, *objective_logp = fns.act(s_hat, tr.eps)
         dyn_carry, pred = fns.next(dyn_carry, s_hat, act)
         err = jnp.sqrt(jnp.mean(((tr.next_obs - pred) / norm.delta_std) ** 2, -1))
         if spec.imagined:  # clipped to the expert range in value only: a plain clip would zero the gradient there
@@ -148,12 +153,14 @@ def model_objective(fns: ReplayFns, rollout: Rollout, norm: Normalizer, dyn_carr
             s_next = pred + sg(tr.next_obs - pred)
             if spec.gate > 0:
                 s_next = jnp.where((err > spec.gate)[:, None], sg(tr.next_obs), s_next)
-        r_hat = generator_reward(fns.f(s_hat, act, s_next, tr.term), logp, spec.entropy_weight)
+        f = fns.f(s_hat, act, s_next, tr.term)
+        r_obj = generator_reward(f, objective_logp[0] if objective_logp else logp, spec.entropy_weight)
         tail = 0.0 if fns.value is None else jnp.where(boot_t, spec.gamma * fns.value(s_next), 0.0)
-        return (s_next, dyn_carry, weight * spec.gamma), (weight * (r_hat + tail), r_hat, err)
+        return (s_next, dyn_carry, weight * spec.gamma), (weight * (r_obj + tail),
+                                                          generator_reward(f, logp, spec.entropy_weight), err)
 
     init = (jnp.zeros_like(rollout.obs[0]), dyn_carry0, jnp.ones((n,)))
-    _, (weighted, r_hat, err) = jax.lax.scan(body, init, (rollout, restart, cut, boot))
+    _, (weighted, r_hat, err) = jax.lax.scan(body, init, (rollout, restart, cut, boot, discount_from))
     objective = jnp.sum(weighted) / n
     return objective, {"r_hat": jnp.mean(r_hat), "model_err": jnp.mean(err)}
 
@@ -163,7 +170,9 @@ def sim_objective(policy_params, disc_params, env: Env, env_state: EnvState, key
     """`sim` mode: J through env.step itself (MJX with one solver iteration). env_state [N].
 
     Returns (J [], (new env_state [N], Rollout [T, N], metrics)). The scan body is rematerialised
-    (jax.checkpoint) to bound memory; the state gradient is cut every `truncation` steps.
+    (jax.checkpoint) to bound memory; the state gradient is cut every `truncation` steps (and with
+    spec.discount_restart `block` the discount restarts there). J's -alpha log pi is Policy.act_terms' objective
+    log pi; the Rollout and the logged r_hat keep the sample's.
     """
     n = env_state.obs.shape[0]
 
@@ -173,15 +182,18 @@ def sim_objective(policy_params, disc_params, env: Env, env_state: EnvState, key
         key_t, t = x
         if spec.truncation > 0:
             state = jax.lax.cond(t % spec.truncation == 0, sg, lambda s: s, state)
+            if spec.discount_restart == "block":
+                weight = jnp.where(t % spec.truncation == 0, 1.0, weight)
         eps = policy.noise(key_t, (n,))
-        act, logp = policy.act(policy_params, norm.obs(state.obs), eps)
+        act, logp, objective_logp = policy.act_terms(policy_params, norm.obs(state.obs), eps)
         new_state, out = jax.vmap(env.step)(state, act)
         f = disc.f(disc_params, norm.obs(state.obs), norm.act(act), norm.obs(out.next_obs), out.term)
         r_hat = generator_reward(f, logp, spec.entropy_weight)
+        r_obj = generator_reward(f, objective_logp, spec.entropy_weight)
         done = jnp.maximum(out.term, out.trunc)
         tr = Rollout(obs=state.obs, act=act, eps=eps, logp=logp, next_obs=out.next_obs, reward=out.reward,
                      term=out.term, trunc=out.trunc)
-        return (new_state, jnp.where(done > 0, 1.0, weight * spec.gamma)), (weight * r_hat, sg(r_hat), sg(tr))
+        return (new_state, jnp.where(done > 0, 1.0, weight * spec.gamma)), (weight * r_obj, sg(r_hat), sg(tr))
 
     (new_state, _), (weighted, r_hat, rollout) = jax.lax.scan(
         body, (env_state, jnp.ones((n,))), (jax.random.split(key, horizon), jnp.arange(horizon)))

@@ -78,7 +78,8 @@ class Mairl:
         t = self.cfg.train
         imagined = t.gradient == "imagined"
         return PathwiseSpec(gamma=t.gamma, entropy_weight=t.entropy_weight, gate=t.gate, imagined=imagined,
-                            truncation=t.imagined_horizon if imagined else t.truncation)
+                            truncation=t.imagined_horizon if imagined else t.truncation,
+                            discount_restart=t.discount_restart)
 
     @property
     def critic(self) -> Critic | None:

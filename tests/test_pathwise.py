@@ -18,9 +18,9 @@ from mairl_jax.types import Rollout
 T, N, DO, DA, GAMMA, ALPHA = 5, 3, 3, 2, 0.9, 0.1
 
 
-def _setup():
+def _setup(entropy_estimator="closed_form"):
     keys = jax.random.split(jax.random.PRNGKey(0), 8)
-    policy = Policy(PolicyConfig(hidden=8), DA, discrete=False)
+    policy = Policy(PolicyConfig(hidden=8, entropy_estimator=entropy_estimator), DA, discrete=False)
     dyn = DynamicsModel(DynamicsConfig(kind="mlp", hidden=8), DO, DA, discrete=False)
     disc = AirlDiscriminator(DiscConfig(hidden=8), state_only=False, gamma=GAMMA)
     pp, dp, cp = policy.init(keys[0], DO), dyn.init(keys[1]), disc.init(keys[2], DO, DA)
@@ -63,7 +63,7 @@ def _recursion_grad(policy, dyn, disc, pp, dp, cp, norm, rollout, keep_ds_next=T
     theta, unravel = ravel_pytree(pp)
     carry = dyn.initial_carry(())
     pi = lambda s, th, e: policy.act(unravel(th), norm.obs(s), e)[0]
-    logp = lambda s, th, e: policy.act(unravel(th), norm.obs(s), e)[1]
+    logp = lambda s, th, e: policy.act_terms(unravel(th), norm.obs(s), e)[2]  # the objective's log pi
     model = lambda s, a: dyn.predict_next(dp, carry, s, a, norm)[1]
     reward = lambda s, a, s2: disc.f(cp, norm.obs(s), norm.act(a), norm.obs(s2), 0.0)
     total = jnp.zeros_like(theta)
@@ -92,8 +92,9 @@ def _recursion_grad(policy, dyn, disc, pp, dp, cp, norm, rollout, keep_ds_next=T
     return total / N
 
 
-def test_scan_gradient_equals_explicit_recursion():
-    args = _setup()
+@pytest.mark.parametrize("entropy_estimator", ["closed_form", "pathwise"])
+def test_scan_gradient_equals_explicit_recursion(entropy_estimator):
+    args = _setup(entropy_estimator)
     scan = ravel_pytree(_scan_grad(*args))[0]
     rec = _recursion_grad(*args)
     np.testing.assert_allclose(scan, rec, rtol=2e-3, atol=2e-5)
@@ -151,3 +152,73 @@ def test_imagined_mode_keeps_the_gradient_where_the_state_is_clipped():
 
     grad = ravel_pytree(jax.grad(objective)(pp))[0]
     assert float(jnp.abs(grad).max()) > 1e-6
+
+
+def _discount_rollout():
+    """T = 7, N = 2, random real states; env 1's episode ends at t = 3 (a time limit)."""
+    keys = jax.random.split(jax.random.PRNGKey(9), 3)
+    t, n = 7, 2
+    trunc = jnp.zeros((t, n)).at[3, 1].set(1.0)
+    return Rollout(obs=jax.random.normal(keys[0], (t, n, DO)), act=jnp.zeros((t, n, DA)),
+                   eps=jax.random.normal(keys[1], (t, n, DA)), logp=jnp.zeros((t, n)),
+                   next_obs=jax.random.normal(keys[2], (t, n, DO)), reward=jnp.zeros((t, n)), term=jnp.zeros((t, n)),
+                   trunc=trunc)
+
+
+@pytest.mark.parametrize("discount_restart", ["episode", "block"])
+def test_discount_restart_weights(discount_restart):
+    """model_objective = the hand sum of gamma^k r_t, k counted from the last episode start (`episode`) or the
+    last start or cut of the state gradient (`block`, truncation 3: the first step of each block weighs 1)."""
+    from mairl_jax.rollout import ReplayFns
+
+    class UnitNorm:
+        delta_std = 1.0
+
+    rollout = _discount_rollout()
+    fns = ReplayFns(act=lambda s, e: (e, jnp.zeros(s.shape[0])), next=lambda c, s, a: (c, s + a.sum(-1, keepdims=True)),
+                    f=lambda s, a, s2, term: jnp.sum(s2, -1))  # model mode: r_t = sum of the REAL s_{t+1}
+    spec = PathwiseSpec(gamma=GAMMA, entropy_weight=0.0, truncation=3, discount_restart=discount_restart)
+    j = model_objective(fns, rollout, UnitNorm(), jnp.zeros((2, 1)), spec)[0]
+    starts = {"episode": [{0}, {0, 4}], "block": [{0, 3, 6}, {0, 3, 4, 6}]}[discount_restart]
+    r = np.asarray(rollout.next_obs).sum(-1)
+    total = 0.0
+    for n in range(2):
+        k = 0
+        for t in range(7):
+            k = 0 if t in starts[n] else k + 1
+            total += GAMMA**k * r[t, n]
+    np.testing.assert_allclose(float(j), total / 2, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("discount_restart", ["episode", "block"])
+def test_sim_objective_discount_restart(discount_restart):
+    """sim mode on pointmass (alpha = 0): J = the hand sum of gamma^k f_t over the returned rollout, k restarting at
+    episode ends and, with `block`, every `truncation` steps."""
+    from envs import pointmass as pm
+    from mairl_jax.discriminator import batch_f
+    from mairl_jax.rollout import sim_objective
+
+    env = pm.PointMass(episode_length=4)
+    do, da = env.spec.obs_dim, env.spec.act_dim
+    policy = Policy(PolicyConfig(hidden=8), da, discrete=False)
+    disc = AirlDiscriminator(DiscConfig(hidden=8), state_only=False, gamma=GAMMA)
+    keys = jax.random.split(jax.random.PRNGKey(4), 4)
+    pp, cp = policy.init(keys[0], do), disc.init(keys[1], do, da)
+    n, horizon = 3, 9
+    state = jax.vmap(env.reset)(jax.random.split(keys[2], n))
+    norm = fit(jax.random.normal(keys[3], (50, do)), jax.random.normal(keys[3], (50, da)),
+               jax.random.normal(keys[3], (50, do)))
+    spec = PathwiseSpec(gamma=GAMMA, entropy_weight=0.0, truncation=3, discount_restart=discount_restart)
+    j, (_, rollout, _) = sim_objective(pp, cp, env, state, keys[3], horizon, norm, policy, disc, spec)
+    f = np.asarray(batch_f(disc, cp, norm, rollout))
+    done = np.asarray(jnp.maximum(rollout.term, rollout.trunc))
+    assert done[:-1].any()
+    total = 0.0
+    for i in range(n):
+        w = 1.0
+        for t in range(horizon):
+            if discount_restart == "block" and t % 3 == 0:
+                w = 1.0
+            total += w * f[t, i]
+            w = 1.0 if done[t, i] else w * GAMMA
+    np.testing.assert_allclose(float(j), total / n, rtol=1e-4, atol=1e-5)
