@@ -1,1 +1,4 @@
-from envs import ur5  # noqa: F401,E402  (registers ur5_reach / ur5_grasp; brax is imported only when one is made)
+"""The environments: the bottom layer of the project (nothing here imports mairl_jax). `envs.registry` lists them."""
+from envs import _quiet
+
+_quiet.install()  # mujoco-mjx's "Failed to import warp" start-up prints, unless MAIRL_VERBOSE=1

@@ -8,9 +8,10 @@ AIRL shaping term and the dynamics model's targets need.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Protocol
+from typing import Any, Protocol, Sequence
 
 import jax
+import numpy as np
 from flax import struct
 
 
@@ -57,6 +58,48 @@ class StepOut:
     reward: jax.Array
     term: jax.Array
     trunc: jax.Array
+
+
+@dataclasses.dataclass(frozen=True, eq=False)  # eq=False: == on numpy fields would be ambiguous
+class Episodes:
+    """Episodes of an env's built-in expert (`generate_demos`), concatenated as in a demonstration file.
+
+    The layout of mairl_jax.demo_format (whose `Demonstrations` is the validated file object that mairl_jax.data
+    builds from this one, `data.from_expert`); envs only produce the arrays and never import the file format.
+    env: env name. obs: float32 [sum(ep_len) + E, obs_dim], s_0..s_L of each episode, concatenated.
+    act: float32 [sum(ep_len), act_dim]. rew: float32 [sum(ep_len)]. ep_len: int64 [E]. terminated: bool [E].
+    """
+
+    env: str
+    obs: np.ndarray
+    act: np.ndarray
+    rew: np.ndarray
+    ep_len: np.ndarray
+    terminated: np.ndarray
+
+    @classmethod
+    def concat(cls, env: str, episodes: Sequence[tuple]) -> "Episodes":
+        """From a list of (obs [L+1, obs_dim], act [L, act_dim], rew [L], terminated: bool)."""
+        obs, act, rew, terminated = zip(*episodes)
+        return cls(env=env, obs=np.concatenate(obs).astype(np.float32), act=np.concatenate(act).astype(np.float32),
+                   rew=np.concatenate(rew).astype(np.float32),
+                   ep_len=np.array([np.shape(a)[0] for a in act], dtype=np.int64),
+                   terminated=np.array(terminated, dtype=bool))
+
+    @property
+    def num_episodes(self) -> int:
+        """E."""
+        return int(self.ep_len.shape[0])
+
+    @property
+    def num_steps(self) -> int:
+        """sum(ep_len): the number of transitions."""
+        return int(self.ep_len.sum())
+
+    def returns(self) -> np.ndarray:
+        """[E] float64: undiscounted sum of rew over each episode."""
+        starts = np.concatenate([[0], np.cumsum(self.ep_len)[:-1]]).astype(np.int64)
+        return np.add.reduceat(self.rew.astype(np.float64), starts)
 
 
 class Env(Protocol):

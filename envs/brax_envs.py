@@ -1,8 +1,10 @@
 """Brax/MJX continuous-control envs (halfcheetah, ant, hopper, walker2d, humanoid, ...: SUPPORTED) behind the
 project's functional Env interface. `registry.make(name, backend='native')` gives the same env on MuJoCo's C
-engine instead (envs/native_mujoco.py, ~10-30x faster on a CPU, no gradients).
+engine instead (envs/native_mujoco.py, ~10-30x faster on a CPU, no gradients); envs/engines.py picks the engine,
+and what both engines share (names, variants, mass scaling, the state dtype fix, html) is envs/brax_base.py.
 
 `BraxEnv(name, backend='mjx', episode_length=1000, differentiable=False, reset_mode='auto', **env_kwargs)`
+(or `BraxEnv(name, env=<a built brax PipelineEnv>, ...)` for an env brax does not know by name, e.g. UR5's)
 steps the RAW brax env (no EpisodeWrapper / AutoResetWrapper) and does its own time limit and auto-reset:
 
 - `reset(key) -> EnvState(obs [obs_dim] f32, t=0 i32, key, inner=brax.envs.State)`.
@@ -49,34 +51,18 @@ from __future__ import annotations
 
 import copy
 import time
-import warnings
-from types import SimpleNamespace
-from typing import Any, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from envs.base import EnvSpec, EnvState, StepOut
-from envs.registry import register
-
-# brax's locomotion / control envs that build and step on mjx (brax 0.14; swimmer has no mjx backend). The
-# shipped demonstrations and the tuned presets exist for halfcheetah and ant only.
-SUPPORTED = ("halfcheetah", "ant", "hopper", "walker2d", "humanoid", "humanoidstandup", "reacher",
-             "inverted_pendulum", "inverted_double_pendulum", "pusher")
-BACKENDS = ("mjx", "generalized", "positional", "spring")
-# ((body name, mass factor), ...): the changed-dynamics option of both backends (scale_masses).
-MassScale = tuple[tuple[str, float], ...]
-# Changed-dynamics variants (reward transfer, experiments/transfer_continuous.py): registered name -> (brax env,
-# mass_scale). halfcheetah_heavy: the torso twice as heavy (6.25 -> 12.5 kg; total 14 -> 20.25 kg).
-VARIANTS = {"halfcheetah_heavy": ("halfcheetah", (("torso", 2.0),))}
-# What the registered factories take: BACKENDS (BraxEnv) plus 'native' (envs.native_mujoco.NativeEnv: the same
-# brax env on MuJoCo's C engine through jax.pure_callback; no gradients).
-FACTORY_BACKENDS = BACKENDS + ("native",)
+from envs.brax_base import (BACKENDS, FACTORY_BACKENDS, SUPPORTED, VARIANTS, MassScale,  # noqa: F401  (re-exported)
+                            canonical, save_html, scale_masses, to_html, wrap_state)
 
 
 class BraxEnv:
-    """One brax env (any of SUPPORTED) implementing envs.base.Env; vmap it for N envs."""
+    """One brax env (any of SUPPORTED, or one given as `env`) implementing envs.base.Env; vmap it for N envs."""
 
     def __init__(
         self,
@@ -86,17 +72,20 @@ class BraxEnv:
         differentiable: bool = False,
         reset_mode: str = "auto",
         mass_scale: MassScale = (),
+        *,
+        env: Any = None,
         **env_kwargs: Any,
     ):
         """name: brax env name; backend: mjx | generalized | positional | spring; episode_length: time limit
         (a truncation); differentiable: make step reverse-mode differentiable (mjx: solver iterations = 1);
         reset_mode: 'auto' (cheap for mjx, full otherwise) | 'cheap' (mjx only) | 'full'; mass_scale: ((body,
-        factor), ...) changed dynamics (scale_masses; mjx and generalized only); env_kwargs: passed to
-        brax.envs.get_environment (e.g. reset_noise_scale, ctrl_cost_weight)."""
-        from brax import envs as brax_envs
-
-        if name not in SUPPORTED:
+        factor), ...) changed dynamics (scale_masses; mjx and generalized only); env: a brax env built already
+        (any PipelineEnv on `backend`, e.g. envs.ur5_reach.Ur5Reach) to wrap under `name` instead of brax's env
+        `name`; env_kwargs: passed to brax.envs.get_environment (e.g. reset_noise_scale, ctrl_cost_weight)."""
+        if env is None and name not in SUPPORTED:
             raise ValueError(f"BraxEnv supports {SUPPORTED}, got '{name}'")
+        if env is not None and env_kwargs:
+            raise ValueError(f"BraxEnv: env options {sorted(env_kwargs)} go to the brax env's constructor, not here")
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got '{backend}'")
         if episode_length < 1:
@@ -108,7 +97,10 @@ class BraxEnv:
         if reset_mode == "cheap" and backend != "mjx":
             raise ValueError(f"reset_mode 'cheap' needs backend 'mjx', got backend '{backend}'")
 
-        env = brax_envs.get_environment(name, backend=backend, **env_kwargs)
+        if env is None:
+            from brax import envs as brax_envs
+
+            env = brax_envs.get_environment(name, backend=backend, **env_kwargs)
         if mass_scale:
             if backend not in ("mjx", "generalized"):  # spring / positional rebuild their System by hand
                 raise ValueError(f"mass_scale needs backend 'mjx', 'generalized' or 'native', got '{backend}'")
@@ -130,6 +122,7 @@ class BraxEnv:
             discrete=False,
             episode_length=int(episode_length),
             differentiable=bool(differentiable),
+            binary_actions=tuple(getattr(env, "binary_actions", ())),
         )
 
     # ----------------------------------------------------------------------------------------------
@@ -142,18 +135,10 @@ class BraxEnv:
     def sys(self):
         return self._env.sys
 
-    def _wrap(self, key: jax.Array, bstate) -> EnvState:
-        return EnvState(
-            obs=bstate.obs.astype(jnp.float32),
-            t=jnp.zeros((), jnp.int32),
-            key=key,
-            inner=_canonical(bstate),
-        )
-
     def reset(self, key: jax.Array) -> EnvState:
         """New episode from PRNG key: EnvState(obs [obs_dim] f32, t=0, key, inner=brax State)."""
         key, key_init = jax.random.split(key)
-        return self._wrap(key, self._env.reset(key_init))
+        return wrap_state(key, self._env.reset(key_init))
 
     def _reset_like(self, key: jax.Array, template) -> EnvState:
         """Same distribution (and bit-identical obs) as reset(key), using the cheap init when enabled."""
@@ -165,7 +150,7 @@ class BraxEnv:
         cheap = copy.copy(self._env)
         sys = cheap.sys
         cheap.pipeline_init = lambda q, qd, act=None, ctrl=None: _cheap_mjx_init(sys, template, q, qd)
-        return self._wrap(key, cheap.reset(key_init))
+        return wrap_state(key, cheap.reset(key_init))
 
     def step(self, state: EnvState, action: jax.Array) -> tuple[EnvState, StepOut]:
         """Advance one step with action [act_dim]; auto-resets on term or trunc (see module docstring)."""
@@ -173,7 +158,7 @@ class BraxEnv:
         # brax envs update state.metrics in place: give them a fresh dict so the caller's state is untouched.
         inner = inner.replace(metrics=dict(inner.metrics), info=dict(inner.info))
         nxt = self._env.step(inner, action)
-        nxt = _canonical(nxt)
+        nxt = canonical(nxt)
         next_obs = nxt.obs.astype(jnp.float32)
         term = (nxt.done > 0).astype(jnp.float32)
         t1 = state.t + 1
@@ -192,39 +177,6 @@ class BraxEnv:
             trunc=trunc,
         )
         return new_state, out
-
-
-def scale_masses(sys, mass_scale: MassScale):
-    """The brax System `sys` with each named body's mass AND inertia multiplied by its factor (a denser link of
-    the same shape), rebuilt from the changed MjModel so that every derived constant agrees.
-
-    The MjModel copy gets mj_setConst (subtree masses, inverse weights, ...), then brax.io.mjcf.load_model builds
-    the System from it; the solver options (`opt`, which brax envs change with tree_replace on the System only)
-    are carried over. System.mj_model is the changed model, so the native backend (envs.native_mujoco.native_model
-    copies it) steps the same changed physics as MJX."""
-    import mujoco
-    from brax.io import mjcf
-
-    m = copy.copy(sys.mj_model)  # MjModel's copy is deep
-    for body, factor in mass_scale:
-        i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, body)
-        if i < 0:
-            raise ValueError(f"mass_scale: no body '{body}' in the model")
-        if not factor > 0:
-            raise ValueError(f"mass_scale: factor of '{body}' must be > 0, got {factor}")
-        m.body_mass[i] *= factor
-        m.body_inertia[i] *= factor
-    mujoco.mj_setConst(m, mujoco.MjData(m))
-    return mjcf.load_model(m).replace(opt=sys.opt)
-
-
-def _canonical(bstate):
-    """Fix dtypes of the brax State's scalars so that reset and step states have identical pytree types."""
-    return bstate.replace(
-        reward=jnp.asarray(bstate.reward, jnp.float32),
-        done=jnp.asarray(bstate.done, jnp.float32),
-        metrics={k: jnp.asarray(v, jnp.float32) for k, v in bstate.metrics.items()},
-    )
 
 
 def _cheap_mjx_init(sys, template, q: jax.Array, qd: jax.Array):
@@ -249,71 +201,6 @@ def _cheap_mjx_init(sys, template, q: jax.Array, qd: jax.Array):
     offset = Transform.create(pos=d.xpos[1:, :] - d.subtree_com[sys.body_rootid[1:]])
     xd = offset.vmap().do(cvel)
     return d.replace(q=d.qpos, qd=d.qvel, x=x, xd=xd)
-
-
-# --------------------------------------------------------------------------------------------------
-def _unwrap_x(s):
-    """EnvState | brax State | pipeline state | anything with .x -> its x (the body transforms)."""
-    if isinstance(s, EnvState):
-        s = s.inner
-    return getattr(s, "pipeline_state", s).x
-
-
-def _pipeline_states(states) -> list:
-    """list of EnvState | brax State | pipeline state, or one such pytree stacked on a leading time axis ->
-    list of objects with an unbatched numpy `x` (all that brax's viewer reads)."""
-    if isinstance(states, (list, tuple)):
-        return [SimpleNamespace(x=jax.device_get(_unwrap_x(s))) for s in states]
-    x = jax.device_get(_unwrap_x(states))  # only the transforms leave the device
-    length = x.pos.shape[0]
-    return [SimpleNamespace(x=jax.tree_util.tree_map(lambda a, i=i: a[i], x)) for i in range(length)]
-
-
-def to_html(env: BraxEnv, states: Sequence[Any] | Any, height: int = 480) -> str | None:
-    """HTML of a rollout for brax's web viewer, or None (with a warning) if rendering fails.
-
-    states: a list of unbatched EnvState (or brax State / pipeline state / anything with a brax Transform `x`),
-    or one such pytree stacked along a leading time axis [T, ...] (pick one env of a batch first). The viewer
-    loads its JS from a CDN."""
-    try:
-        from brax.io import html
-
-        pipeline_states = _pipeline_states(states)
-        for s in pipeline_states:
-            if np.ndim(s.x.pos) != 2:
-                raise ValueError(f"expected unbatched states (x.pos [nbody, 3]), got {np.shape(s.x.pos)}")
-        return html.render(env.sys, pipeline_states, height=height)
-    except Exception as e:  # rendering is a convenience: never kill a run for it
-        warnings.warn(f"brax html rendering failed ({type(e).__name__}: {e}); no rollout.html")
-        return None
-
-
-def save_html(path: str, env: BraxEnv, states) -> bool:
-    """Writes to_html(env, states) to path; returns False (nothing written) if rendering failed."""
-    text = to_html(env, states)
-    if text is None:
-        return False
-    with open(path, "w") as f:
-        f.write(text)
-    return True
-
-
-def make(name: str, backend: str = "mjx", **kw):
-    """The registered factory of every SUPPORTED name: BraxEnv(name, backend, **kw), or for backend='native'
-    envs.native_mujoco.NativeEnv(name, **kw) (episode_length, sim_threads, brax env kwargs; differentiable=True
-    is refused there: the 'sim' gradient mode needs MJX)."""
-    if backend == "native":
-        from envs.native_mujoco import NativeEnv
-
-        kw.pop("reset_mode", None)  # BraxEnv's reset cost option; the native env's resets are cheap anyway
-        return NativeEnv(name, **kw)
-    return BraxEnv(name, backend=backend, **kw)
-
-
-for _name in SUPPORTED:
-    register(_name, lambda _name=_name, **kw: make(_name, **kw))
-for _name, (_base, _scale) in VARIANTS.items():
-    register(_name, lambda _base=_base, _scale=_scale, **kw: make(_base, mass_scale=_scale, **kw))
 
 
 # --------------------------------------------------------------------------------------------------

@@ -16,8 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs.base import EnvSpec, EnvState, StepOut
-from envs.registry import register
+from envs.base import Episodes, EnvSpec, EnvState, StepOut
 
 SIZE = 5
 NUM_STATES = SIZE * SIZE
@@ -119,18 +118,14 @@ class GridWorld:
         return EnvSpec("gridworld", NUM_STATES, NUM_ACTIONS, discrete=True, episode_length=self.episode_length)
 
     # The built-in expert (capabilities the harness looks for, as in envs/pointmass.py).
-    def generate_demos(self, seed: int, episodes: int):
+    def generate_demos(self, seed: int, episodes: int) -> Episodes:
         """`episodes` episodes of episode_length steps of the soft-VI expert, deterministic given seed."""
-        from mairl_jax import data
-
         pi = expert_policy(self, self.gamma)
-        return data.from_episodes("gridworld", sample_episodes(pi, self, seed, episodes, self.episode_length))
+        return Episodes.concat("gridworld", sample_episodes(pi, self, seed, episodes, self.episode_length))
 
     def expert_act_fn(self):
         """The soft-VI expert's act_fn(obs [E, 25], key) -> one-hot action [E, 5] for evaluate.episode_returns."""
-        from mairl_jax import evaluate
-
-        return evaluate.tabular_act_fn(expert_policy(self, self.gamma))
+        return tabular_act_fn(expert_policy(self, self.gamma))
 
     def reset(self, key: jax.Array) -> EnvState:
         """Uniform random initial cell. Returns EnvState with obs [25] one-hot, inner = cell index."""
@@ -177,14 +172,16 @@ def make_gridworld(reward_map: str | Path | np.ndarray | None = None, episode_le
                      gamma=float(gamma))
 
 
-register("gridworld", make_gridworld, family="gridworld", options=("reward_map", "episode_length", "gamma"),
-         tabular=True)
-
-
 def expert_policy(env: GridWorld, gamma: float = 0.9, temperature: float = 1.0) -> np.ndarray:
     """The soft-value-iteration expert of `env`'s true reward: pi [25, 5]."""
     pi, _, _ = soft_value_iteration(env.reward_map.reshape(-1), gamma, temperature, blocked=env.blocked)
     return pi
+
+
+def tabular_act_fn(pi: np.ndarray):
+    """act_fn(obs [E, 25] one-hot, key) -> one-hot action [E, 5] sampled from tabular policy pi [25, 5]."""
+    logits = jnp.log(jnp.asarray(pi) + 1e-30)
+    return lambda obs, k: jax.nn.one_hot(jax.random.categorical(k, obs @ logits), pi.shape[1])
 
 
 def sample_episodes(pi: np.ndarray, env: GridWorld, seed: int, episodes: int, steps: int):

@@ -27,10 +27,11 @@ The warmstart matters: brax's ant / humanoid use 1 Newton iteration, whose resul
 Resets zero time, act, ctrl and warmstart (the model's defaults, as mjx.make_data); quaternions in qpos are
 normalised (mjx.forward writes them back normalised, mj_forward does not).
 
-Semantics are BraxEnv's (envs/brax_envs.py): `step` reports term = brax's done, trunc = time limit and not term,
-StepOut.next_obs = the true pre-reset s_{t+1}; on term or trunc the state is a fresh episode drawn from a split of
-state.key with the env's own reset distribution (bit-identical obs to BraxEnv.reset for the same key). No
-gradients (pure_callback has no JVP): the `sim` gradient mode keeps MJX; `differentiable=True` is refused.
+Semantics are BraxEnv's (envs/brax_envs.py; what the two engines share is envs/brax_base.py): `step` reports
+term = brax's done, trunc = time limit and not term, StepOut.next_obs = the true pre-reset s_{t+1}; on term or
+trunc the state is a fresh episode drawn from a split of state.key with the env's own reset distribution
+(bit-identical obs to BraxEnv.reset for the same key). No gradients (pure_callback has no JVP): the `sim`
+gradient mode keeps MJX; `differentiable=True` is refused.
 
 The solver options are those of the brax System (brax's mjx ant / humanoid set Newton, 1 iteration, 4
 line-search steps, no Euler damping with sys.tree_replace, which does not touch System.mj_model; `native_model`
@@ -53,6 +54,7 @@ import numpy as np
 from flax import struct
 
 from envs.base import EnvSpec, EnvState, StepOut
+from envs.brax_base import VARIANTS, canonical, scale_masses, wrap_state
 
 # mjx Model options that brax's env constructors override with sys.tree_replace: that changes the System (an
 # mjx.Model) but not System.mj_model (a static field), so they are copied onto the native model by hand.
@@ -62,15 +64,13 @@ _OPT_FIELDS = ("timestep", "solver", "iterations", "ls_iterations", "disableflag
 
 def brax_env(name: str, mass_scale=(), **env_kwargs):
     """The raw brax env (mjx backend: its System carries the MjModel and the solver options); mass_scale: ((body,
-    factor), ...), envs.brax_envs.scale_masses (the native engine then steps the changed System.mj_model)."""
+    factor), ...), envs.brax_base.scale_masses (the native engine then steps the changed System.mj_model)."""
     from brax import envs as brax_envs
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         env = brax_envs.get_environment(name, backend="mjx", **env_kwargs)
     if mass_scale:
-        from envs.brax_envs import scale_masses
-
         env.sys = scale_masses(env.sys, mass_scale)
     return env
 
@@ -322,29 +322,21 @@ class NativeEnv:
         return env
 
     # -- the Env protocol -----------------------------------------------------------------------------
-    def _wrap(self, key, bstate) -> EnvState:
-        from envs.brax_envs import _canonical
-
-        return EnvState(obs=bstate.obs.astype(jnp.float32), t=jnp.zeros((), jnp.int32), key=key,
-                        inner=_canonical(bstate))
-
     def reset(self, key: jax.Array, mask=True) -> EnvState:
         """New episode from PRNG key (as BraxEnv.reset: same key split, same sampled state, same obs)."""
         key, key_init = jax.random.split(key)
-        return self._wrap(key, self._physics_env(mask).reset(key_init))
+        return wrap_state(key, self._physics_env(mask).reset(key_init))
 
     def state_at(self, key: jax.Array, qpos: jax.Array, qvel: jax.Array) -> EnvState:
         """A fresh episode (t = 0) at (qpos, qvel), otherwise as reset(key) (metrics, info, obs by brax's code)."""
         key, key_init = jax.random.split(key)
-        return self._wrap(key, self._physics_env(True, at=(qpos, qvel)).reset(key_init))
+        return wrap_state(key, self._physics_env(True, at=(qpos, qvel)).reset(key_init))
 
     def physics_step(self, state: EnvState, action: jax.Array):
         """The brax env's step alone (no time limit, no auto-reset): (EnvState with t + 1, next_obs, reward, term)."""
-        from envs.brax_envs import _canonical
-
         inner = state.inner
         inner = inner.replace(metrics=dict(inner.metrics), info=dict(inner.info))  # brax updates them in place
-        nxt = _canonical(self._physics_env().step(inner, action))
+        nxt = canonical(self._physics_env().step(inner, action))
         next_obs = nxt.obs.astype(jnp.float32)
         term = (nxt.done > 0).astype(jnp.float32)
         return EnvState(obs=next_obs, t=state.t + 1, key=state.key, inner=nxt), next_obs, \
@@ -420,9 +412,7 @@ _ENV_CACHE: dict = {}
 
 def cached_env(name: str, episode_length: int = 1000) -> NativeEnv:
     """One NativeEnv per (name, episode_length) per process, so that its jitted functions are compiled once; name:
-    a brax env or a variant of envs.brax_envs.VARIANTS (so experiments/train_expert_cpu.py trains on it too)."""
-    from envs.brax_envs import VARIANTS
-
+    a brax env or a variant of envs.brax_base.VARIANTS (so experiments/train_expert_cpu.py trains on it too)."""
     k = (name, int(episode_length))
     if k not in _ENV_CACHE:  # a registered changed-dynamics variant is its base env with its mass_scale
         base, scale = VARIANTS.get(name, (name, ()))
@@ -539,7 +529,7 @@ def match_mjx(name: str, steps: int = 10, num_envs: int = 4, seed: int = 0, solv
     sides (brax's ant uses 1 Newton iteration, where MJX's and MuJoCo C's partial solves differ)."""
     import time
 
-    from envs.brax_envs import BraxEnv
+    from envs.brax_envs import BraxEnv  # the reference engine (it never imports this module)
 
     nat = NativeEnv(name, episode_length=steps + 1, **env_kwargs)
     mjx = BraxEnv(name, episode_length=steps + 1, **env_kwargs)

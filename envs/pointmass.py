@@ -29,9 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from envs.base import EnvSpec, EnvState, StepOut
-from envs.registry import register
-from mairl_jax import data
+from envs.base import Episodes, EnvSpec, EnvState, StepOut
 
 OBS_DIM = 6
 ACT_DIM = 2
@@ -107,7 +105,7 @@ class PointMass:
         return new_state, out
 
     # The built-in expert (a capability the harness looks for: demos are generated, not shipped).
-    def generate_demos(self, seed: int, episodes: int) -> data.Demonstrations:
+    def generate_demos(self, seed: int, episodes: int) -> Episodes:
         """`episodes` expert episodes, deterministic given seed (see expert_demos)."""
         return expert_demos(self, seed, episodes)
 
@@ -116,12 +114,10 @@ class PointMass:
         return expert_act_fn()
 
 
-def _make(episode_length: int = 50, backend: str | None = None, differentiable: bool = True) -> PointMass:
-    """Registry factory: pure JAX, so always differentiable and `backend` (a physics engine choice) is moot."""
+def make(episode_length: int = 50, backend: str | None = None, differentiable: bool = True) -> PointMass:
+    """Registry factory (envs.registry): pure JAX, so always differentiable and `backend` (a physics engine
+    choice) is moot."""
     return PointMass(episode_length)
-
-
-register("pointmass", _make)
 
 
 def expert_action(obs: jax.Array, kp: float = KP, kd: float = KD) -> jax.Array:
@@ -154,8 +150,9 @@ def _rollout(env: PointMass, key: jax.Array, episodes: int, kp: float, kd: float
 _ROLLOUTS: dict = {}
 
 
-def expert_demos(env: PointMass, seed: int, episodes: int, kp: float = KP, kd: float = KD) -> data.Demonstrations:
-    """`episodes` full expert episodes (episode_length steps each) as Demonstrations; deterministic given seed.
+def expert_demos(env: PointMass, seed: int, episodes: int, kp: float = KP, kd: float = KD) -> Episodes:
+    """`episodes` full expert episodes (episode_length steps each); deterministic given seed (mairl_jax.data's
+    from_expert makes them a validated Demonstrations).
 
     Recorded through env.step, so each episode's last observation is the true pre-reset s_L; actions are the
     clipped deterministic expert action; every episode is truncated (terminated=False).
@@ -168,7 +165,7 @@ def expert_demos(env: PointMass, seed: int, episodes: int, kp: float = KP, kd: f
     for i in range(episodes):
         obs = np.concatenate([obs0[i][None], next_obs[:, i]], axis=0).astype(np.float32)
         eps.append((obs, act[:, i].astype(np.float32), rew[:, i].astype(np.float32), False))
-    return data.from_episodes("pointmass", eps)
+    return Episodes.concat("pointmass", eps)
 
 
 def saturated_fraction(act: np.ndarray) -> float:

@@ -1,8 +1,17 @@
-"""Explicit env registry: name -> factory(**kwargs) -> Env, and what an env can do before it is built (`info`)."""
+"""Explicit env registry: name -> factory(**kwargs) -> Env, and what an env can do before it is built (`info`).
+
+Every built-in env is listed here (`_builtin`), and nothing registers itself on import. Importing this module
+imports the env modules (jax and numpy only): brax and mujoco are imported only when a brax / UR5 env is made.
+`register` adds an env of one's own.
+"""
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Callable
+
+from envs import engines, gridworld, pointmass, ur5
+from envs.brax_base import SUPPORTED, VARIANTS
 
 _FACTORIES: dict[str, Callable] = {}
 _INFO: dict[str, "EnvInfo"] = {}
@@ -28,7 +37,6 @@ def register(name: str, factory: Callable, **info) -> None:
 
 def info(name: str) -> EnvInfo:
     """The EnvInfo of registered env `name`; unknown names raise a one-line ValueError."""
-    _load_builtin(name)
     if name not in _INFO:
         raise ValueError(f"unknown env '{name}'; known: {', '.join(sorted(_FACTORIES))}")
     return _INFO[name]
@@ -36,27 +44,23 @@ def info(name: str) -> EnvInfo:
 
 def names() -> list[str]:
     """All registered env names, sorted."""
-    _load_builtin()
     return sorted(_FACTORIES)
 
 
 def make(name: str, **kwargs):
     """Build the env registered as `name`; unknown names raise a one-line ValueError."""
-    info(name)  # loads the built-in envs; unknown names raise
+    info(name)  # unknown names raise
     return _FACTORIES[name](**kwargs)
 
 
-def _load_builtin(wanted: str | None = None) -> None:
-    """Imports the built-in env modules (they register themselves); brax's only if `wanted` is not found before
-    (so that GridWorld and pointmass users never import brax/mujoco)."""
-    if "gridworld" not in _FACTORIES:
-        from envs import gridworld  # noqa: F401  (registers itself)
-    if "pointmass" not in _FACTORIES:
-        from envs import pointmass  # noqa: F401
-    if wanted in _FACTORIES:
-        return
-    if "halfcheetah" not in _FACTORIES:
-        try:
-            from envs import brax_envs  # noqa: F401
-        except ImportError:
-            pass
+def _builtin() -> None:
+    """The project's envs: GridWorld, PointMass, brax's envs (SUPPORTED), their changed-dynamics VARIANTS and
+    the UR5 tasks; the last three on the engine of the `backend` option (envs.engines.make)."""
+    register("gridworld", gridworld.make_gridworld, family="gridworld",
+             options=("reward_map", "episode_length", "gamma"), tabular=True)
+    register("pointmass", pointmass.make)
+    for name in (*SUPPORTED, *VARIANTS, *ur5.NAMES):
+        register(name, functools.partial(engines.make, name))
+
+
+_builtin()

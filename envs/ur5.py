@@ -19,10 +19,12 @@ The paper's Table III task rebuilt in simulation (envs/ur5_grasp.py adds the suc
 
 Physics: no contacts (all geoms contype 0), gravity compensated, Euler with implicit joint damping, servo gains
 critically damping each joint (a 0.3 rad command moves a joint ~0.2-0.27 rad within the step and leaves it
-nearly at rest). `registry.make('ur5_reach', backend='mjx'|'native', differentiable=..., episode_length=100)`:
-'mjx' -> envs.brax_envs.BraxEnv semantics (Ur5BraxEnv), 'native' -> envs.native_mujoco.NativeEnv on MuJoCo's C
-engine (the env is a brax PipelineEnv registered with brax under the same name, so the native backend runs
-its own reset/step code). The target's marker body is moved in the pipeline state's `x` for brax's html viewer.
+nearly at rest). `registry.make('ur5_reach', backend='mjx'|'native', differentiable=..., episode_length=100)`
+(envs/engines.py): 'mjx' -> envs.brax_envs.BraxEnv around the brax env, 'native' -> envs.native_mujoco.NativeEnv on
+MuJoCo's C engine (the brax PipelineEnvs, envs/ur5_reach.py and envs/ur5_grasp.py, are registered with brax under
+the same names, so the native backend runs their own reset/step code). This module holds the task's constants
+and pure functions only (no brax). The target's marker body is moved in the pipeline state's `x` for brax's html
+viewer.
 """
 from __future__ import annotations
 
@@ -33,7 +35,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs import ur5_kinematics as kin
-from envs.registry import register
 
 ASSET = Path(__file__).resolve().parent / "assets" / "ur5.xml"
 MAX_DELTA = 0.3  # rad per step
@@ -79,55 +80,3 @@ def success_from_obs(obs: jax.Array) -> jax.Array:
 def within(to_target: jax.Array, radius: float = SUCCESS_RADIUS) -> jax.Array:
     """1.0 where ||to_target [..., 3]|| < radius, else 0.0 (float32) [...]."""
     return (jnp.sum(to_target * to_target, axis=-1) < radius**2).astype(jnp.float32)
-
-
-# --- the project's Env wrappers ------------------------------------------------------------------------------
-def _brax_env_class():
-    from envs.base import EnvSpec
-    from envs.brax_envs import BraxEnv
-
-    class Ur5BraxEnv(BraxEnv):
-        """envs.brax_envs.BraxEnv around a UR5 brax env (BraxEnv itself only builds brax's named envs)."""
-
-        def __init__(self, name: str, env, episode_length: int, differentiable: bool):
-            if differentiable:
-                env.sys = env.sys.tree_replace({"opt.iterations": 1})
-            self._env, self.backend, self.reset_mode = env, "mjx", "cheap"
-            obs_dim = jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape[0]
-            self.spec = EnvSpec(name=name, obs_dim=int(obs_dim), act_dim=int(env.action_size), discrete=False,
-                                episode_length=int(episode_length), differentiable=bool(differentiable),
-                                binary_actions=tuple(getattr(env, "binary_actions", ())))
-
-    return Ur5BraxEnv
-
-
-def _brax_class(name: str):
-    """The brax env class of a UR5 env name, registered with brax's registry (NativeEnv builds it by name)."""
-    from brax import envs as brax_envs
-
-    if name == "ur5_reach":
-        from envs.ur5_reach import Ur5Reach as cls
-    else:
-        from envs.ur5_grasp import Ur5Grasp as cls
-    brax_envs.register_environment(name, cls)
-    return cls
-
-
-def make(name: str, backend: str = "mjx", episode_length: int = EPISODE_LENGTH, differentiable: bool = False,
-         **kw):
-    """A UR5 env (name: ur5_reach | ur5_grasp) on MJX (`backend='mjx'`, BraxEnv semantics) or MuJoCo's C
-    engine (`'native'`, envs.native_mujoco.NativeEnv); episode_length: time limit and success step."""
-    if backend not in ("mjx", "native"):
-        raise ValueError(f"{name}: backend must be 'mjx' or 'native', got '{backend}'")
-    cls = _brax_class(name)
-    kw.pop("reset_mode", None)  # the cheap MJX reset is always used
-    if backend == "native":
-        from envs.native_mujoco import NativeEnv
-
-        return NativeEnv(name, episode_length=episode_length, differentiable=differentiable,
-                         horizon=episode_length, **kw)
-    return _brax_env_class()(name, cls(horizon=episode_length, **kw), episode_length, differentiable)
-
-
-for _name in NAMES:
-    register(_name, lambda _name=_name, **kw: make(_name, **kw))

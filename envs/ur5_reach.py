@@ -1,7 +1,7 @@
 """The brax PipelineEnvs behind `ur5_reach` (and the arm that `ur5_grasp` extends); see envs/ur5.py for the task.
 
-Imported only when a UR5 env is made (it imports brax); registered with brax's env registry by envs/ur5.py so
-that envs.native_mujoco.NativeEnv can build it by name.
+Imported only when a UR5 env is made (it imports brax); registered with brax's env registry by envs/engines.py
+so that envs.native_mujoco.NativeEnv can build it by name.
 """
 from __future__ import annotations
 

@@ -57,6 +57,12 @@ def from_episodes(env: str, episodes: Sequence[tuple]) -> Demonstrations:
     return validate(source, raw)
 
 
+def from_expert(episodes) -> Demonstrations:
+    """Demonstrations from what an env's built-in expert returns (`env.generate_demos`: an envs.base.Episodes, the
+    same arrays and layout); validated as `load` validates a file (source '<generate_demos>')."""
+    return validate("<generate_demos>", to_raw(episodes))
+
+
 def save(path, demos: Demonstrations) -> None:
     """Write demos to `path` exactly (no suffix appended) as a compressed format-1 npz.
 

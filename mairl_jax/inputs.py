@@ -59,7 +59,7 @@ def expert_demos(cfg: Config, env) -> Demonstrations:
     """Demonstrations: cfg.demos if given, else the env's built-in expert's (seeded), else the shipped file."""
     spec = env.spec
     if generates_demos(cfg, env):
-        return env.generate_demos(cfg.demo_seed, cfg.demo_episodes)
+        return data.from_expert(env.generate_demos(cfg.demo_seed, cfg.demo_episodes))
     path = cfg.demos or EXPERTS_DIR / f"{cfg.env}.npz"
     if cfg.demos is None and not path.exists():
         raise ValueError(f"no demonstrations for {cfg.env} at {path}: run `make expert ENV={cfg.env}` "

@@ -62,7 +62,7 @@ def test_heavy_variant_scales_the_named_masses_on_both_backends(native_pair):
 
 
 def test_heavy_variant_changes_one_step_and_a_factor_one_rebuild_does_not(native_pair):
-    from envs.brax_envs import make
+    from envs.engines import make
 
     base, heavy = native_pair
     same = make("halfcheetah", backend="native", mass_scale=(("torso", 1.0),))  # the rebuild path alone
