@@ -73,14 +73,15 @@ def _arrow_files(source: Path) -> list[Path]:
 
 
 def _read_arrow(path: Path):
-    """One arrow shard as a pyarrow Table (datasets writes the IPC stream format; the file format also read)."""
+    """One arrow shard as a validated pyarrow Table (datasets writes the IPC stream format; the file format is also
+    read)."""
     pa = _optional("pyarrow", path.parent, "an imitation datasets directory")
-    try:
-        with pa.memory_map(str(path)) as f:
-            return pa.ipc.open_stream(f).read_all()
-    except pa.ArrowInvalid:
-        with pa.memory_map(str(path)) as f:
-            return pa.ipc.open_file(f).read_all()
+    with open(path, "rb") as f:
+        is_file_format = f.read(6) == b"ARROW1"
+    with pa.memory_map(str(path)) as f:
+        table = (pa.ipc.open_file(f) if is_file_format else pa.ipc.open_stream(f)).read_all()
+    table.validate(full=True)  # offsets and lengths checked before any value is read (pyarrow trusts them)
+    return table
 
 
 def _row_array(where: str, value) -> np.ndarray:
@@ -127,7 +128,7 @@ def _imitation_dataset(source: Path) -> dict:
         except ReadFailure:
             raise
         except Exception as exc:  # whatever pyarrow raises for damaged bytes
-            raise ReadFailure(f"{f}: {type(exc).__name__}: {exc}") from None
+            raise ReadFailure(f"{f}: {type(exc).__name__}: {exc} (a damaged or truncated file?)") from None
     table = pa.concat_tables(tables) if len(tables) > 1 else tables[0]
     missing = [k for k in ("obs", "acts", "terminal") if k not in table.column_names]
     if missing:
@@ -314,7 +315,7 @@ def main(argv: list[str]) -> int:
     except MemoryError:
         message = f"{source}: the reader ran out of memory (a damaged size field?)"
     except Exception as exc:  # anything a reader library raises for damaged bytes
-        message = f"{source}: {type(exc).__name__}: {exc}"
+        message = f"{source}: {type(exc).__name__}: {exc} (a damaged or truncated file?)"
     with open(error, "w") as f:
         f.write(" ".join(message.split()))
     return 2
