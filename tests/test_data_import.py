@@ -252,3 +252,40 @@ def test_physics_check_table_for_envs_that_cannot_be_replayed():
     assert line.startswith("warning: src.hdf5: physics not checked") and "Ant-v4" in line and "1 iteration" in line
     assert "\n" not in line
     assert data_import.physics_check("src", "pointmass", demos, None) is None  # no gymnasium counterpart
+
+
+def _halfcheetah_rollout(model, n_frames, episodes=3, steps=80, seed=0):
+    """Demonstrations stepped in `model` with random actions; obs = (qpos[1:], qvel) as brax's halfcheetah."""
+    import mujoco
+
+    rng, d, eps = np.random.default_rng(seed), mujoco.MjData(model), []
+    for _ in range(episodes):
+        mujoco.mj_resetData(model, d)
+        d.qpos[:] += rng.uniform(-0.1, 0.1, model.nq)
+        obs, acts = [np.concatenate([d.qpos[1:], d.qvel])], []
+        for _ in range(steps):
+            acts.append(rng.uniform(-1, 1, model.nu))
+            d.ctrl[:] = acts[-1]
+            for _ in range(n_frames):
+                mujoco.mj_step(model, d)
+            obs.append(np.concatenate([d.qpos[1:], d.qvel]))
+        eps.append((np.array(obs), np.array(acts), np.zeros(steps), False))
+    return data.from_episodes("halfcheetah", eps)
+
+
+def test_physics_replay_notes_our_own_dynamics_and_warns_on_others():
+    mujoco = pytest.importorskip("mujoco")
+    pytest.importorskip("brax")
+    import copy
+
+    ours = data_import._native_model("halfcheetah")  # brax's model on the native engine, our solver options
+    line = data_import.physics_check("ours.hdf5", "halfcheetah", _halfcheetah_rollout(*ours), None, model=ours)
+    assert line.startswith("note: ours.hdf5: 200 of 200 sampled transitions"), line
+    heavy = copy.copy(ours[0])  # other physics: the torso twice as heavy (our halfcheetah_heavy variant's change)
+    torso = mujoco.mj_name2id(heavy, mujoco.mjtObj.mjOBJ_BODY, "torso")
+    heavy.body_mass[torso] *= 2
+    heavy.body_inertia[torso] *= 2
+    line = data_import.physics_check("foreign.hdf5", "halfcheetah", _halfcheetah_rollout(heavy, ours[1]),
+                                     "HalfCheetah-v4", model=ours)
+    assert line.startswith("warning: foreign.hdf5: physics differ from our halfcheetah:"), line
+    assert "HalfCheetah-v4" in line and "4 iterations" in line and "\n" not in line
