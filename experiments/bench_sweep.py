@@ -35,7 +35,7 @@ def _block(tree):
     return jax.block_until_ready(tree)
 
 
-def bench_one(cfg, num_seeds: int, chunks: int, devices) -> dict:
+def bench_one(cfg, num_seeds: int, chunks: int, devices, eval_chunks: bool = True) -> dict:
     """Timings of one seed count (see the module docstring)."""
     import numpy as np
 
@@ -60,7 +60,7 @@ def bench_one(cfg, num_seeds: int, chunks: int, devices) -> dict:
     chunk = program.chunk.lower(state, program.expert).compile()
     out["chunk_compile_s"] = time.perf_counter() - t
     t = time.perf_counter()
-    evaluate = program.evaluate.lower(state, program.key_eval, 0).compile()
+    evaluate = program.evaluate.lower(state, program.key_eval, 0).compile() if eval_chunks else None
     out["eval_compile_s"] = time.perf_counter() - t
 
     it = 0
@@ -68,7 +68,8 @@ def bench_one(cfg, num_seeds: int, chunks: int, devices) -> dict:
     for _ in range(chunks):
         state, _ = chunk(state, program.expert)
         it += cfg.train.iters_per_chunk
-        returns = np.asarray(evaluate(state, program.key_eval, it))  # to host, as the sweep loop does
+        if eval_chunks:  # to host, as the sweep loop does on its evaluated chunks
+            returns = np.asarray(evaluate(state, program.key_eval, it))
     _block(state)
     run_s = time.perf_counter() - t
     iters = chunks * cfg.train.iters_per_chunk
@@ -79,7 +80,7 @@ def bench_one(cfg, num_seeds: int, chunks: int, devices) -> dict:
         "wall_excl_compile_s": out["init_run_s"] + run_s,
         "iters_per_s": iters / run_s if run_s > 0 else None,
         "env_steps_per_s": num_seeds * iters * cfg.train.num_envs * cfg.train.horizon / run_s if run_s > 0 else None,
-        "return_mean": float(returns[:num_seeds].mean()) if chunks else None,
+        "return_mean": float(returns[:num_seeds].mean()) if chunks and eval_chunks else None,
     })
     out["per_seed_incl_compile_s"] = out["wall_incl_compile_s"] / num_seeds
     out["per_seed_excl_compile_s"] = out["wall_excl_compile_s"] / num_seeds
@@ -119,6 +120,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True, help="JSON output path")
     p.add_argument("--chunks", type=int, default=3, help="timed chunks per seed count (after compilation)")
     p.add_argument("--devices", type=int, default=None, help="use the first N devices (default all)")
+    p.add_argument("--no-eval", action="store_true", help="time the chunks alone (no evaluation after each)")
     p.add_argument("--finalize-seeds", type=int, default=2, help="seeds whose runner.finalize is timed (0: none)")
     args, cli_argv = p.parse_known_args(argv)
     counts = [int(s) for s in args.seeds.split(",") if s.strip()]
@@ -140,7 +142,7 @@ def main(argv=None) -> int:
     for s in counts:
         print(f"bench: {s} seeds ...", file=sys.stderr, flush=True)
         last = None  # free the previous seed count's state first
-        r = bench_one(cfg, s, args.chunks, devices)
+        r = bench_one(cfg, s, args.chunks, devices, not args.no_eval)
         last = r.pop("_state")
         report["results"].append(r)
         print(json.dumps(r), file=sys.stderr, flush=True)

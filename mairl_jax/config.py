@@ -325,15 +325,16 @@ def _continuous_preset(env: str, preset: str, top: dict) -> Config:
 # updates on disjoint env shares, more and larger D / F minibatches. Learning-curve evaluations (1000
 # sequential steps each) run every few chunks; the final evaluation is the full one.
 GPU_SIZES = dict(num_envs=2048, horizon=10, policy_updates=16, disc_updates=4, dyn_updates=20, batch=2048,
-                 iterations=3000, iters_per_chunk=25, eval_every=8)
+                 iterations=3000, iters_per_chunk=10, eval_every=20, checkpoint_every=10, buffer_size=512_000)
 
 
 def gpu_sized(cfg: Config, sizes: dict = GPU_SIZES) -> Config:
     """cfg (ours) at the accelerator sizes of `sizes` (GPU_SIZES)."""
     s = sizes
     train = dataclasses.replace(cfg.train, num_envs=s["num_envs"], horizon=s["horizon"], truncation=s["horizon"],
-                                iterations=s["iterations"], iters_per_chunk=s["iters_per_chunk"], checkpoint_every=4,
-                                buffer_size=1_024_000, eval_every=s["eval_every"])
+                                iterations=s["iterations"], iters_per_chunk=s["iters_per_chunk"],
+                                checkpoint_every=s["checkpoint_every"], buffer_size=s["buffer_size"],
+                                eval_every=s["eval_every"])
     return dataclasses.replace(
         cfg, train=train, policy=dataclasses.replace(cfg.policy, updates_per_iter=s["policy_updates"]),
         disc=dataclasses.replace(cfg.disc, updates_per_iter=s["disc_updates"], batch=s["batch"]),
