@@ -58,9 +58,9 @@ KNOWN_DIFFERENCES = {
     "halfcheetah": "gymnasium's HalfCheetah is not our brax model (gymnasium: all 8 body geoms touch the floor, "
                    "MuJoCo's default 100 solver iterations; brax: 5 of them (no torso / shins), 4 iterations)",
     "hopper": "gymnasium's Hopper is not our brax model (gymnasium: RK4 integrator, 100 solver iterations; brax: "
-              "Euler, 4 iterations)",
+              "Euler, 4 iterations, obs[0] the torso height one substep behind)",
     "walker2d": "gymnasium's Walker2d is not our brax model (gymnasium: RK4 integrator, 100 solver iterations; "
-                "brax: Euler, 4 iterations)",
+                "brax: Euler, 4 iterations, obs[0] the torso height one substep behind)",
     "ant": "gymnasium's Ant is not our brax model (brax's MJX ant: Newton solver with 1 iteration and 4 line-search "
            "steps; gymnasium: MuJoCo's default 100 iterations)",
     "humanoid": "gymnasium's Humanoid is not our brax model (brax's MJX humanoid: 1 solver iteration, its own "
@@ -70,13 +70,14 @@ for _name in ("humanoidstandup", "reacher", "inverted_pendulum", "inverted_doubl
     KNOWN_DIFFERENCES[_name] = (f"our {_name} is brax's re-tuned MuJoCo model, not gymnasium's XML (solver "
                                 "settings and contacts may differ)")
 
-# Envs whose MuJoCo state can be set from an observation: obs = (qpos[skip:], qvel), qvel clipped to +-clip in the
-# observation (brax's hopper / walker2d clip at 10; None: not clipped). Checked by replaying our own data one step
-# (native engine, zero warm start): halfcheetah 0 of 200 shipped demo transitions (recorded on MJX) deviate > 1e-3;
-# our native-engine rollouts with random actions: halfcheetah 0 / 400, hopper 1 / 400, inverted_pendulum 0 / 400.
-# Left out: ant (1 Newton iteration: the result depends on the solver's warm start, which an observation does not
-# hold; 40% of our own shipped transitions deviate), walker2d (80% of our own rollouts deviate; not understood yet).
-REPLAY = {"halfcheetah": (1, None), "hopper": (1, 10.0), "inverted_pendulum": (0, None)}
+# Envs whose MuJoCo state can be set exactly from an observation obs = (qpos[skip:], qvel) (brax's _get_obs of
+# these two): env -> skip. Checked by replaying our own data one step (native engine, zero warm start): halfcheetah
+# 0 of 200 shipped demo transitions (recorded on MJX) deviate > 1e-3, 0 of 400 native-engine transitions with random
+# actions; inverted_pendulum 0 of 400. Left out: hopper / walker2d (brax's obs[0] is the torso height before the last
+# substep, and velocities are clipped at 10: the state is not in the observation), ant / humanoid (1 Newton solver
+# iteration: a step depends on the solver's warm start, which no observation holds; 40% of our own shipped ant
+# transitions deviate), the others (observations are not (qpos, qvel)).
+REPLAY = {"halfcheetah": 1, "inverted_pendulum": 0}
 REPLAY_SAMPLE = 200
 REPLAY_TOL = 1e-3  # relative deviation (L2) of a replayed s_{t+1}
 REPLAY_SHARE = 0.01  # warn when more than this share of the sample deviates
@@ -271,6 +272,14 @@ def _native_model(env: str):
         return native_model(benv), int(benv._n_frames)
 
 
+def _transitions(demos: Demonstrations) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(s [M, do], a [M, da], s' [M, do]) float64, M = demos.num_steps (data.to_transitions without jax)."""
+    first_obs = episode_starts(demos.ep_len + 1)
+    rows = np.concatenate([f + np.arange(n) for f, n in zip(first_obs, demos.ep_len)]).astype(np.int64)
+    obs = demos.obs.astype(np.float64)
+    return obs[rows], demos.act.astype(np.float64), obs[rows + 1]
+
+
 def replay_deviation(env: str, demos: Demonstrations, n: int = REPLAY_SAMPLE, seed: int = 0,
                      model=None) -> np.ndarray:
     """[k <= n] relative L2 deviation ||f(s, a) - s'|| / max(||s'||, 1e-6) of k sampled transitions replayed one
@@ -278,16 +287,11 @@ def replay_deviation(env: str, demos: Demonstrations, n: int = REPLAY_SAMPLE, se
     use instead of our env's (tests)."""
     import mujoco
 
-    skip, clip = REPLAY[_base_env(env)[0]]
+    skip = REPLAY[_base_env(env)[0]]
     m, n_frames = model or _native_model(env)
-    t = data.to_transitions(demos)
-    obs, act, nxt = (np.asarray(x, np.float64) for x in (t.obs, t.act, t.next_obs))
+    obs, act, nxt = _transitions(demos)
     nq, nv = m.nq, m.nv
-    usable = np.ones(len(obs), bool)
-    if clip is not None:  # a clipped velocity is not the state's
-        usable = (np.abs(obs[:, nq - skip:nq - skip + nv]) < clip - 1e-6).all(axis=1)
-    idx = np.flatnonzero(usable)
-    idx = np.random.default_rng(seed).choice(idx, min(n, len(idx)), replace=False)
+    idx = np.random.default_rng(seed).choice(len(obs), min(n, len(obs)), replace=False)
     d = mujoco.MjData(m)
     out = np.empty(len(idx))
     for k, i in enumerate(idx):
@@ -295,8 +299,7 @@ def replay_deviation(env: str, demos: Demonstrations, n: int = REPLAY_SAMPLE, se
         d.qpos[skip:], d.qvel[:], d.ctrl[:] = obs[i, :nq - skip], obs[i, nq - skip:nq - skip + nv], act[i]
         for _ in range(n_frames):
             mujoco.mj_step(m, d)
-        vel = np.clip(d.qvel, -clip, clip) if clip is not None else d.qvel
-        pred, target = np.concatenate([d.qpos[skip:], vel]), nxt[i, :nq - skip + nv]
+        pred, target = np.concatenate([d.qpos[skip:], d.qvel]), nxt[i, :nq - skip + nv]
         out[k] = np.linalg.norm(pred - target) / max(np.linalg.norm(target), 1e-6)
     return out
 
@@ -365,9 +368,9 @@ def convert(kind: str, source: str, out: str, env: str, terminal: str = "auto", 
         raise ImportFailure(f"{out} exists; pass --overwrite to replace it")
     if os.path.isdir(out):
         raise ImportFailure(f"{out} is a directory")
-    spec = _env_spec(env)
     decoded, meta = read_source(kind, source)
     check_source_env(source, meta.get("env_id"), env, force_env)
+    spec = _env_spec(env)
     demos = to_demonstrations(env, episodes_for(kind, source, decoded, terminal), _expected(spec, env), source)
     check_plausible(source, demos, getattr(spec, "episode_length", None))
     line = physics_check(source, env, demos, meta.get("env_id"))
