@@ -41,7 +41,7 @@ import numpy as np
 
 from mairl_jax import data
 from mairl_jax.demo_checks import check_episode, validate
-from mairl_jax.demo_format import DemoError, Demonstrations, demo_error, episode_starts, to_raw
+from mairl_jax.demo_format import FORMAT_VERSION, DemoError, Demonstrations, demo_error, episode_starts
 
 TERMINAL_CHOICES = ("auto", "termination", "truncation")
 MAX_ABS = 1e6  # |obs|, |act|, |rew| beyond this are taken for damaged bytes (no simulator state is that large)
@@ -122,8 +122,8 @@ def read_source(kind: str, source: str, timeout: float = READ_TIMEOUT_S) -> tupl
         except subprocess.TimeoutExpired:
             raise ImportFailure(f"cannot read {source}: the reader did not finish in {timeout:.0f} s") from None
         if proc.returncode == 2 and os.path.isfile(error):
-            with open(error) as f:
-                reason = f.read().replace(os.path.abspath(source), source, 1)
+            with open(error) as f:  # the user's spelling of the source; never the temporary directory
+                reason = f.read().replace(os.path.abspath(source), source).replace(tmp, "<temporary directory>")
             raise ImportFailure(f"cannot read {_one_line(reason)}")
         if proc.returncode < 0:
             raise ImportFailure(f"cannot read {source}: the reader crashed ({_signal_name(-proc.returncode)})")
@@ -203,7 +203,11 @@ def to_demonstrations(env: str, episodes: Sequence[tuple], expected: dict | None
                   np.zeros(len(a), np.float32) if r is None else np.asarray(r, np.float32), bool(t))
             eps.append(check_episode(source, i, ep, dims))  # names the user's file, not '<from_episodes>'
             dims = (eps[0][0].shape[1], eps[0][1].shape[1])
-    demos = validate(source, to_raw(data.from_episodes(env, eps)), **(expected or {}))
+    raw = {"format_version": np.array(FORMAT_VERSION), "env": np.array(env, dtype=np.str_),
+           "ep_len": np.array([len(e[1]) for e in eps], dtype=np.int64), "obs": np.concatenate([e[0] for e in eps]),
+           "act": np.concatenate([e[1] for e in eps]), "rew": np.concatenate([e[2] for e in eps]),
+           "terminated": np.array([e[3] for e in eps], dtype=bool)}  # data.from_episodes, errors naming `source`
+    demos = validate(source, raw, **(expected or {}))
     if missing:
         print(f"note: {missing} episode(s) without rewards: rew written as 0", file=sys.stderr)
     return demos

@@ -93,7 +93,13 @@ def test_bad_sources_give_one_error_line(tmp_path, capsys):
         assert rc == 2, name
         lines = io.err.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("error: "), (name, io.err)
+        assert (argv[1] in lines[0]) if name != "env" else "--env 'no_such_env'" in lines[0], (name, lines)
     assert "obs" in _run(cases["obs_dim"], capsys)[1].err and not out.exists()
+    empty = tmp_path / "empty_episode.npz"  # a trajectory of 0 steps: one observation, no action
+    _imitation_npz(empty, [(np.zeros((1, OBS), np.float32), np.zeros((0, ACT), np.float32), np.zeros(0, np.float32)),
+                           *_trajectories(lengths=(2,))], terminal=[True, True])
+    rc, io = _run(["imitation", str(empty), str(out), "--env", "pointmass", "--terminal", "truncation"], capsys)
+    assert rc == 2 and io.err.startswith(f"error: {empty}: episode 0, field 'ep_len'"), io.err
 
 
 def _imitation_dir(path, trajs, infos, terminal=None):
