@@ -36,7 +36,10 @@ its guard) is `rundir.py`.
 """
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
+import logging
 import math
 import os
 import re
@@ -67,8 +70,45 @@ class CheckpointError(RuntimeError):
     """A checkpoint cannot be saved or restored (one-line message)."""
 
 
+class CheckpointWriteError(CheckpointError):
+    """A save failed for the file system (disk full, no permission, ...); the newest committed step is unchanged
+    and stays the resume point (the CLI exits 4)."""
+
+
 class CheckpointWarning(UserWarning):
     """A checkpoint step was skipped or leftovers were cleaned up."""
+
+
+@contextlib.contextmanager
+def _quiet_absl():
+    """Orbax's save threads report a failure on the `absl` logger (ERROR, with a traceback) before it is raised;
+    the caller turns the raised error into one line, so those records are dropped for the duration."""
+    logger = logging.getLogger("absl")
+    old = logger.level
+    logger.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        logger.setLevel(old)
+
+
+def _os_error_in(exc: BaseException) -> OSError | None:
+    """The OSError an exception is or was caused by (orbax / tensorstore wrap the file system's errors); or one
+    rebuilt from a message that names ENOSPC / EDQUOT / EROFS / EACCES (tensorstore reports them as text)."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, OSError):
+            return exc
+        seen.add(id(exc))
+        text = str(exc)
+        m = re.search(r"os_error_code='(\d+)'", text)  # tensorstore's own spelling
+        if m and int(m.group(1)) in errno.errorcode:
+            return OSError(int(m.group(1)), os.strerror(int(m.group(1))))
+        for code in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES):
+            if os.strerror(code) in text or errno.errorcode[code] in text:
+                return OSError(code, os.strerror(code))
+        exc = exc.__cause__ or exc.__context__
+    return None
 
 
 class CheckpointStore:
@@ -79,17 +119,23 @@ class CheckpointStore:
         directory: str | os.PathLike,
         max_to_keep: int = 3,
         keep_best: bool = True,
+        read_only: bool = False,
     ) -> None:
         """Open (and create if needed) a checkpoint directory.
 
         `max_to_keep` newest steps are kept; with `keep_best` the step with the
-        highest score is kept as well.
+        highest score is kept as well. `read_only` (loaders: reward.load,
+        actor.load): nothing under the directory is ever created, renamed or
+        removed; restore_latest skips bad steps and leftovers without touching
+        them (setting them aside is the trainer's job).
         """
         if max_to_keep < 1:
             raise ValueError("max_to_keep must be >= 1 (the newest step is always kept)")
         # Orbax wants absolute paths; resolving also makes messages unambiguous.
         self.directory = Path(os.path.abspath(os.fspath(directory)))
-        self.directory.mkdir(parents=True, exist_ok=True)
+        self.read_only = bool(read_only)
+        if not self.read_only:
+            self.directory.mkdir(parents=True, exist_ok=True)
         self.max_to_keep = int(max_to_keep)
         self.keep_best = bool(keep_best)
         self._trees = TreeCheckpointer()
@@ -156,6 +202,8 @@ class CheckpointStore:
         orbax checkpoint and the sidecar (state_digest, metrics, score) are on
         disk. Steps must be strictly increasing.
         """
+        if self.read_only:
+            raise CheckpointError(f"cannot save step {step} in {self.directory}: opened read-only")
         step = int(step)
         existing = self.steps()
         if step < 0 or (existing and step <= existing[-1]):
@@ -164,26 +212,39 @@ class CheckpointStore:
         digest = state_digest(state)
         final = self._step_dir(step)
         staging = self.directory / f"{_STAGING_PREFIX}step_{step}-{uuid.uuid4().hex[:12]}"
-        staging.mkdir()
         try:
+            staging.mkdir()
             self._write_staged(staging, step, state, digest, metrics, score)
             # The commit point: one rename publishes state and sidecar together.
             os.rename(staging, final)
-        except BaseException:
+        except BaseException as e:
             # A failed save must not leave a half-written directory behind.
             shutil.rmtree(staging, ignore_errors=True)
+            if isinstance(e, OSError):
+                raise self._write_error(step, existing, e) from None
+            if isinstance(e, CheckpointError) and not isinstance(e, CheckpointWriteError) and \
+                    isinstance(e.__cause__, OSError):
+                raise self._write_error(step, existing, e.__cause__) from None
             raise
         fsync_dir(self.directory)
         self._prune()
+
+    def _write_error(self, step: int, existing: list[int], err: OSError) -> CheckpointWriteError:
+        """The one-line error of a save the file system refused (the previous step stays the resume point)."""
+        reason = err.strerror or one_line(err)
+        kept = f"step {existing[-1]} stays the resume point" if existing else "no earlier checkpoint"
+        return CheckpointWriteError(f"saving step {step} to {self.directory} failed: {reason} ({kept})")
 
     def _write_staged(
         self, staging: Path, step: int, state: Any, digest: str, metrics: dict | None, score: float | None
     ) -> None:
         """Write the orbax checkpoint and then the sidecar into `staging`."""
         try:
-            self._trees.save(staging / _STATE, state)  # every thread of the save is done before the sidecar
+            with _quiet_absl():  # orbax's threads log a failed write with its traceback; ours is the one line
+                self._trees.save(staging / _STATE, state)  # every thread of the save is done before the sidecar
         except Exception as e:
-            raise CheckpointError(f"saving step {step} to {staging} failed: {one_line(e)}") from e
+            cause = _os_error_in(e)
+            raise CheckpointError(f"saving step {step} to {staging} failed: {one_line(e)}") from (cause or e)
         meta = {
             "format": _SIDECAR_FORMAT,
             "step": step,
@@ -280,10 +341,14 @@ class CheckpointStore:
 
         Bad steps are skipped with a warning (newest first). Bad steps newer
         than the one restored are renamed to ``step_N.corrupt-*`` so training
-        can save those step numbers again. Raises CheckpointError if steps
+        can save those step numbers again (not when read-only: a loader never
+        writes into a run dir). Raises CheckpointError if steps
         exist but none is usable (then nothing is renamed).
         """
-        self._clean_leftovers()
+        if not self.read_only:
+            self._clean_leftovers()
+        elif not self.directory.is_dir():
+            return None
         steps = self.steps()
         if not steps:
             return None
@@ -299,7 +364,7 @@ class CheckpointStore:
                 )
                 bad.append(step)
                 continue
-            for b in bad:
+            for b in [] if self.read_only else bad:
                 dest = self._set_aside(b)
                 warnings.warn(
                     f"moved bad checkpoint step {b} to {dest}; resuming from step {step}",

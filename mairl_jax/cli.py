@@ -18,9 +18,11 @@ Errors are one line on stderr. Exit codes (the same for `python -m mairl_jax.swe
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import os
 import re
+import signal
 import sys
 import typing
 from pathlib import Path
@@ -70,8 +72,9 @@ class RunDirGuard:
     """What a run directory held before a run, to tell what the run wrote and to undo it.
 
     `wrote_checkpoint()`: a new committed step under some checkpoints/ (the run has state worth keeping).
-    `rollback()`: removes the files and directories that did not exist before (the compilation cache aside),
-    so that a run that failed or was interrupted before its first checkpoint leaves nothing behind.
+    `rollback()`: removes the files and directories that did not exist before (the compilation cache aside)
+    and writes back every config.json that existed (as it was), so that a run that failed or was interrupted
+    before its first checkpoint leaves nothing behind and an extend that did not get anywhere is undone.
     """
 
     _STEP = re.compile(r"step_\d+$")
@@ -84,6 +87,18 @@ class RunDirGuard:
         while not p.exists():
             self.top_created, p = p, p.parent
         self.before = self._snapshot()
+        self.configs = self._configs()
+
+    def _configs(self) -> dict[Path, bytes]:
+        """{relative path: bytes} of every config.json under the root (what an extend rewrites)."""
+        out = {}
+        for rel, size in self.before.items():
+            if rel.name == "config.json" and size >= 0:
+                try:
+                    out[rel] = (self.root / rel).read_bytes()
+                except OSError:
+                    pass
+        return out
 
     def _snapshot(self) -> dict[Path, int]:
         """{relative path: size (-1 for a directory)} of everything under the root."""
@@ -121,6 +136,19 @@ class RunDirGuard:
         after = self._snapshot()
         return any(p.name == "metrics.jsonl" and size > max(self.before.get(p, 0), 0) for p, size in after.items())
 
+    def _restore_configs(self) -> None:
+        """Writes back each config.json that the run changed (atomically)."""
+        from mairl_jax.fsio import atomic_write_text
+
+        for rel, content in self.configs.items():
+            path = self.root / rel
+            try:
+                if path.read_bytes() == content:
+                    continue
+            except OSError:
+                pass
+            atomic_write_text(path, content.decode("utf-8"))
+
     def rollback(self) -> None:
         """Removes what is new since the snapshot (deepest first); never touches what existed before."""
         import shutil
@@ -134,6 +162,7 @@ class RunDirGuard:
                     path.unlink()
             except FileNotFoundError:
                 pass
+        self._restore_configs()
         if self.top_created is not None:  # directories the run created above and at the root, if now empty
             p = self.root.absolute()
             while True:
@@ -159,44 +188,96 @@ def io_message(err: OSError, run_dir=None) -> str:
 def run_reported(fn, *extra_errors, run_dir=None):
     """Runs fn() -> result, mapping the project's errors to one stderr line. Returns (result | None, exit code).
 
-    Exit codes: see the module docstring (0 done, 2 bad input, 3 halted, 4 run dir not writable, 130
-    interrupted). With `run_dir`, a failure (2, 4, 130) that wrote no checkpoint removes what the run created
-    in run_dir, and an interrupt says whether a checkpoint was written.
+    Exit codes: see the module docstring (0 done, 2 bad input, 3 halted, 4 run dir not writable or busy, device
+    memory exhausted, 130 interrupted). With `run_dir`, a failure (2, 4, 130, or any other exception) that wrote
+    no checkpoint removes what the run created in run_dir and puts back every config.json it rewrote (a failed
+    or interrupted extend leaves the run as it was), and an interrupt says whether a checkpoint was written.
+    SIGTERM is an interrupt from the start (the loop then checkpoints on it). The run dir locks this run took
+    (rundir.lock) are released at the end.
     """
-    from mairl_jax.checkpoint import CheckpointError
+    from mairl_jax import rundir
+
+    guard = RunDirGuard(run_dir) if run_dir is not None else None
+    try:
+        with _sigterm_interrupts():
+            return fn(), EXIT_OK
+    except rundir.RunDirBusyError as err:  # another process owns the run dir: touch nothing of it
+        print(f"error: {io_message(err, run_dir)}", file=sys.stderr)
+        return None, EXIT_IO
+    except BaseException as err:
+        code = _report(err, guard, run_dir, extra_errors)
+        if code == EXIT_HALTED:
+            return None, code
+        if guard is not None and not guard.wrote_checkpoint():
+            guard.rollback()
+        if code is None:
+            raise
+        return None, code
+    finally:
+        rundir.release()
+
+
+def _report(err: BaseException, guard, run_dir, extra_errors) -> int | None:
+    """Prints the one stderr line of a failed run; returns its exit code (None: not ours, re-raised)."""
+    from mairl_jax.checkpoint import CheckpointError, CheckpointWriteError
     from mairl_jax.demo_format import DemoError
     from mairl_jax.loop import RunError
     from mairl_jax.rundir import ConfigMismatchError
 
-    guard = RunDirGuard(run_dir) if run_dir is not None else None
-    try:
-        return fn(), EXIT_OK
-    except ConfigMismatchError as err:  # the whole diff, not only its first line
+    first = str(err).splitlines()[0] if str(err) else type(err).__name__
+    if isinstance(err, ConfigMismatchError):  # the whole diff, not only its first line
         print(f"error: {err}", file=sys.stderr)
-        code = EXIT_BAD_INPUT
-    except RunError as err:
-        print(f"error: {str(err).splitlines()[0]}", file=sys.stderr)
-        return None, EXIT_HALTED
-    except (DemoError, CheckpointError, ValueError, *extra_errors) as err:
-        print(f"error: {str(err).splitlines()[0]}", file=sys.stderr)
-        code = EXIT_BAD_INPUT
-    except OSError as err:
+        return EXIT_BAD_INPUT
+    if isinstance(err, RunError):
+        print(f"error: {first}", file=sys.stderr)
+        return EXIT_HALTED
+    if isinstance(err, CheckpointWriteError):  # disk full, ...: the previous checkpoint stays the resume point
+        print(f"error: {first}", file=sys.stderr)
+        return EXIT_IO
+    if isinstance(err, (DemoError, CheckpointError, ValueError, *extra_errors)) and "RESOURCE_EXHAUSTED" not in first:
+        print(f"error: {first}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if isinstance(err, OSError):
         print(f"error: {io_message(err, run_dir)}", file=sys.stderr)
-        code = EXIT_IO
-    except KeyboardInterrupt:
-        code = EXIT_INTERRUPTED
-        if guard is None:
-            print("interrupted: run the same command to resume", file=sys.stderr)
-        elif guard.wrote_checkpoint():
-            print("interrupted: checkpoint written; run the same command to resume", file=sys.stderr)
-        else:
-            started = guard.wrote_metrics()
-            resume = "; the earlier checkpoints are kept (run the same command to resume)" if guard.had_checkpoint() else ""
-            print(f"interrupted {'before the first checkpoint' if started else 'before training started'}; "
-                  f"nothing written{resume}", file=sys.stderr)
-    if guard is not None and not guard.wrote_checkpoint():
-        guard.rollback()
-    return None, code
+        return EXIT_IO
+    if isinstance(err, KeyboardInterrupt):
+        print(_interrupted(guard), file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if isinstance(err, Exception) and "RESOURCE_EXHAUSTED" in first:  # XLA: the device's memory ran out
+        print(f"error: out of device memory: {' '.join(first.split())[:300]} (lower --train.num-envs, "
+              "--train.buffer-size or --train.eval-episodes)", file=sys.stderr)
+        return EXIT_IO
+    return None
+
+
+def _interrupted(guard) -> str:
+    """The line of an interrupted run: was a checkpoint written, is there one to resume from."""
+    if guard is None:
+        return "interrupted: run the same command to resume"
+    if guard.wrote_checkpoint():
+        return "interrupted: checkpoint written; run the same command to resume"
+    started = guard.wrote_metrics()
+    resume = "; the earlier checkpoints are kept (run the same command to resume)" if guard.had_checkpoint() else ""
+    return (f"interrupted {'before the first checkpoint' if started else 'before training started'}; "
+            f"nothing written{resume}")
+
+
+@contextlib.contextmanager
+def _sigterm_interrupts():
+    """SIGTERM raises KeyboardInterrupt (as Ctrl-C) until the loop installs its own handler (loop.stop_signals),
+    so that a run killed before its loop still restores its run dir. Only in the main thread."""
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        old = signal.signal(signal.SIGTERM, interrupt)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 def list_envs() -> list[str]:

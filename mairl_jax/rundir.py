@@ -1,17 +1,24 @@
-"""The run directory around the checkpoints: `prepare_dir` creates it and guards its config.json.
+"""The run directory around the checkpoints: `prepare_dir` creates it, locks it and guards its config.json.
 
     <run_dir>/config.json     the config the run was made with (`write_config`); a rerun with another config is
                               refused with the diff (`check_config`, ConfigMismatchError) unless --force-new,
                               except a raised train.iterations (EXTENDABLE): the run continues from its last
-                              checkpoint; `finished_summary` tells a rerun of a finished run that it has nothing to do
+                              checkpoint; `finished_summary` tells a rerun of a finished run that it has nothing to do.
+                              Where the run dir is (run_dir, spelled `DIR/`, `DIR/./x` or moved) is not part of
+                              what is compared (NOT_COMPARED): a run dir is its identity, not its spelling
+    <run_dir>/.lock           flock'ed by the process that runs in it (`lock`), for the whole run; the OS releases it
+                              when the process ends, kill -9 included; a second process is refused (RunDirBusyError)
     <run_dir>/checkpoints/    checkpoint.CheckpointStore
     <run_dir>/metrics.jsonl, summary.json, ...   the run's outputs (cleared by --force-new)
 """
 from __future__ import annotations
 
 import dataclasses
+import errno
+import fcntl
 import json
 import os
+import re
 import shutil
 from pathlib import Path
 from typing import Any, Optional
@@ -22,10 +29,69 @@ from mairl_jax.fsio import atomic_write_text, one_line
 _CONFIG = "config.json"
 _MISSING = object()
 EXTENDABLE = ("train.iterations",)  # config keys a rerun may raise: the run goes on from its last checkpoint
+NOT_COMPARED = ("run_dir", "config.run_dir")  # where a run is (a single run's, a sweep point's record) is not what
+_LOCK = ".lock"
+_STEP = re.compile(r"^step_\d+$")
+_HELD: dict[str, int] = {}  # resolved run dir -> the fd of its flock'ed .lock (this process)
 
 
 class ConfigMismatchError(ValueError):
     """A run directory was made with another config; the message holds a diff."""
+
+
+class RunDirBusyError(OSError):
+    """Another process holds the run directory's lock (errno EBUSY; one line through cli.io_message)."""
+
+
+def lock(run_dir: str | os.PathLike) -> None:
+    """Takes run_dir/.lock (fcntl.flock, exclusive, non-blocking) for the rest of the run, or raises RunDirBusyError.
+
+    Held until `release` (the CLI releases at the end of a run) or the process ends (the OS drops it, kill -9
+    included). Re-entrant within a process: a sweep's point and seed dirs, a rerun in the same process."""
+    key = os.path.realpath(run_dir)
+    if key in _HELD:
+        return
+    path = Path(key) / _LOCK
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as e:
+        holder = _holder(fd)
+        os.close(fd)
+        if e.errno not in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+            raise
+        raise RunDirBusyError(errno.EBUSY, f"in use by another run{holder}; wait for it to end or choose another "
+                                           "--run-dir", str(run_dir)) from None
+    os.ftruncate(fd, 0)
+    os.write(fd, f"{os.getpid()}\n".encode())
+    _HELD[key] = fd
+
+
+def _holder(fd: int) -> str:
+    """' (pid N)' of the process that wrote the lock file, if it did."""
+    try:
+        pid = os.pread(fd, 32, 0).decode().strip()
+    except OSError:
+        return ""
+    return f" (pid {pid})" if pid.isdigit() else ""
+
+
+def release(run_dir: str | os.PathLike | None = None) -> None:
+    """Releases the lock of run_dir (None: every lock this process holds)."""
+    keys = list(_HELD) if run_dir is None else [os.path.realpath(run_dir)]
+    for key in keys:
+        fd = _HELD.pop(key, None)
+        if fd is not None:
+            os.close(fd)  # closing the only descriptor drops the flock
+
+
+def has_checkpoint(run_dir: str | os.PathLike) -> bool:
+    """run_dir/checkpoints holds a committed step (contents not verified)."""
+    ckpt = Path(run_dir) / "checkpoints"
+    try:
+        return any(_STEP.match(p.name) and p.is_dir() for p in ckpt.iterdir())
+    except OSError:
+        return False
 
 
 def write_config(run_dir: str | os.PathLike, config: dict) -> None:
@@ -67,15 +133,16 @@ def config_defaults(prefix: str = "") -> dict[str, Any]:
 
 
 def check_config(run_dir: str | os.PathLike, config: dict, extendable: tuple[str, ...] = (),
-                 missing_as: Optional[dict] = None) -> dict[str, tuple]:
+                 missing_as: Optional[dict] = None, ignore: tuple[str, ...] = NOT_COMPARED) -> dict[str, tuple]:
     """Raise ConfigMismatchError if run_dir/config.json differs from `config`, except for raised `extendable` keys.
 
     Both sides are compared after a JSON round trip (so tuples equal lists);
     the message lists every differing dotted key as ``old -> new``. A key the
     saved file lacks counts as its value in `missing_as` ({dotted key: value}, e.g.
     config_defaults(): fields added after the run was made). A missing
-    config.json passes. Returns {dotted key: (old, new)} of the extendable keys
-    whose value `config` raises (nothing else may differ then).
+    config.json passes. Keys in `ignore` (default NOT_COMPARED: where the run
+    dir is) are not compared. Returns {dotted key: (old, new)} of the extendable
+    keys whose value `config` raises (nothing else may differ then).
     """
     path = Path(run_dir) / _CONFIG
     if not path.exists():
@@ -86,14 +153,19 @@ def check_config(run_dir: str | os.PathLike, config: dict, extendable: tuple[str
         raise ConfigMismatchError(
             f"run dir {run_dir} has an unreadable {_CONFIG} ({one_line(e)}); use --force-new to start over"
         ) from e
+    if not isinstance(saved, dict):
+        raise ConfigMismatchError(f"run dir {run_dir} has an unreadable {_CONFIG} (a JSON {type(saved).__name__}, "
+                                  "not a config object); move it away, or use --force-new to start over")
     current = json.loads(json.dumps(config))
     if saved == current:
         return {}
     new = _flatten(current)
     defaults = {key: value for key, value in (missing_as or {}).items() if key in new}  # not keys the record omits
-    old = {**defaults, **(_flatten(saved) if isinstance(saved, dict) else {"": saved})}
+    old = {**defaults, **_flatten(saved)}
     changed = {key: (old.get(key, _MISSING), new.get(key, _MISSING)) for key in old.keys() | new.keys()
-               if old.get(key, _MISSING) != new.get(key, _MISSING)}
+               if old.get(key, _MISSING) != new.get(key, _MISSING) and key not in ignore}
+    if not changed:
+        return {}
     if all(key in extendable and _raised(*values) for key, values in changed.items()):
         return changed
     lines = [f"  {key}: {_show(was)} -> {_show(now)}" for key, (was, now) in sorted(changed.items())]
@@ -104,22 +176,32 @@ def check_config(run_dir: str | os.PathLike, config: dict, extendable: tuple[str
 
 def prepare_dir(run_dir, record: dict, force_new: bool, outputs=("metrics.jsonl", "summary.json"),
                 write: bool = True, extendable: tuple[str, ...] = (), missing_as: Optional[dict] = None) -> Path:
-    """Creates run_dir; refuses a changed `record` (config.json) unless force_new, which clears the old run, or
-    the change only raises `extendable` keys (then the run is extended: config.json takes the new values).
-    missing_as: see check_config."""
+    """Creates run_dir and locks it (`lock`, when `write`: the process that writes it); refuses a changed `record`
+    (config.json) unless force_new, which clears the old run, or the change only raises `extendable` keys (then
+    the run is extended: config.json takes the new values). missing_as: see check_config."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
+    if write:
+        lock(run_dir)
     if force_new:
         shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)
         for name in (_CONFIG, *outputs):
             (run_dir / name).unlink(missing_ok=True)
     raised = check_config(run_dir, record, extendable, missing_as)
     if raised:
-        what = ", ".join(f"{key} {old} -> {new}" for key, (old, new) in sorted(raised.items()))
-        print(f"extending the run in {run_dir}: {what} (continuing from its last checkpoint)", flush=True)
+        print(extending_message(run_dir, raised), flush=True)
     if write:
         write_config(run_dir, record)
     return run_dir
+
+
+def extending_message(run_dir: Path, raised: dict[str, tuple]) -> str:
+    """What an extended run says: where it continues from (truthfully: no checkpoint left means iteration 0)."""
+    what = ", ".join(f"{key} {old} -> {new}" for key, (old, new) in sorted(raised.items()))
+    if has_checkpoint(run_dir):
+        return f"extending the run in {run_dir}: {what} (continuing from its last checkpoint)"
+    return (f"extending the run in {run_dir}: {what}; but {run_dir / 'checkpoints'} holds no checkpoint (deleted?), "
+            "so training starts again from iteration 0")
 
 
 def run_record(cfg: Config) -> dict:

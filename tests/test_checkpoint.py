@@ -18,7 +18,7 @@ import numpy as np
 import optax
 import pytest
 
-from mairl_jax.checkpoint import CheckpointError, CheckpointStore, CheckpointWarning
+from mairl_jax.checkpoint import CheckpointError, CheckpointStore, CheckpointWarning, CheckpointWriteError
 from mairl_jax.digest import state_digest
 from mairl_jax.rundir import ConfigMismatchError, check_config, write_config
 
@@ -369,10 +369,56 @@ def test_failed_save_leaves_no_step(store, monkeypatch):
         raise OSError("disk full")
 
     monkeypatch.setattr("mairl_jax.checkpoint._atomic_write_text", crash)
-    with pytest.raises(OSError):
+    with pytest.raises(CheckpointWriteError, match="saving step 2 .* failed: OSError: disk full .step 1 stays the resume point"):
         store.save(2, make_state(2))
     assert store.steps() == [1]
     assert sorted(p.name for p in store.directory.iterdir()) == ["step_1"]
+
+
+@pytest.mark.parametrize("where", ["orbax", "sidecar"])
+def test_full_disk_is_one_line_and_the_previous_step_stays(store, monkeypatch, capfd, where):
+    """ENOSPC in the orbax write or in the sidecar: one line (no orbax traceback logged), nothing half-written,
+    step 1 still restores."""
+    import errno
+
+    import mairl_jax.checkpoint as ckpt
+    from mairl_jax.orbax_tree import TreeCheckpointer
+
+    store.save(1, make_state(1))
+    capfd.readouterr()
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    if where == "orbax":
+        monkeypatch.setattr(TreeCheckpointer, "save", full)
+    else:
+        monkeypatch.setattr(ckpt, "_atomic_write_text", full)
+    with pytest.raises(CheckpointWriteError) as info:
+        store.save(2, make_state(2))
+    msg = str(info.value)
+    assert "\n" not in msg and "No space left on device" in msg and "step 1 stays the resume point" in msg, msg
+    assert "Traceback" not in capfd.readouterr().err
+    assert sorted(p.name for p in store.directory.iterdir()) == ["step_1"]
+    monkeypatch.undo()
+    assert state_digest(store.restore_latest(make_target())[1]) == state_digest(make_state(1))
+
+
+def test_read_only_store_skips_a_damaged_step_without_touching_anything(store):
+    store.save(1, make_state(1))
+    store.save(2, make_state(2))
+    flip_bytes(store.directory / "step_2")
+    (store.directory / ".staging-step_3-0123456789ab").mkdir()  # a crashed save's leftover
+    before = sorted(str(p) for p in store.directory.rglob("*"))
+    with CheckpointStore(store.directory, read_only=True) as ro:
+        with pytest.warns(CheckpointWarning, match="step 2"):
+            step, restored = ro.restore_latest(make_target())
+        with pytest.raises(CheckpointError, match="read-only"):
+            ro.save(3, make_state(3))
+    assert step == 1 and state_digest(restored) == state_digest(make_state(1))
+    assert sorted(str(p) for p in store.directory.rglob("*")) == before  # nothing renamed, cleaned or created
+    assert CheckpointStore(store.directory.parent / "absent", read_only=True).restore_latest(make_target()) is None
+    assert not (store.directory.parent / "absent").exists()
 
 
 # ---------------------------------------------------------------- config
