@@ -103,6 +103,13 @@ def test_closed_form_gradient_matches_finite_differences(mu, log_std):
         np.testing.assert_allclose(mean, ref, rtol=1e-6, atol=1e-6)
 
 
+def test_closed_form_is_the_default():
+    from mairl_jax.config import preset_config
+
+    assert PolicyConfig().entropy_estimator == "closed_form"
+    assert preset_config("pointmass", "cpu").policy.entropy_estimator == "closed_form"
+
+
 def test_the_pathwise_estimator_is_biased_near_the_bound():
     # the user's numbers at (0.9, -2): exact (+2.87, +1.06), pathwise mean (-2.24, +0.55)
     with jax.enable_x64(True):
@@ -122,17 +129,15 @@ def test_the_pathwise_estimator_is_biased_near_the_bound():
 
 
 def test_float32_is_finite_far_outside_the_box_and_at_the_std_floor():
-    mus = jnp.array([-1e4, -30.0, -5.0, -1.001, -1.0, -0.999, 0.0, 0.9, 0.999, 1.0, 1.001, 2.0, 30.0, 1e4, 1e30])
-    for log_std in (-5.0, -3.0, 0.0, 1.0):
-        ls = jnp.full_like(mus, log_std)
-        h = jax.vmap(censored_entropy)(mus, ls)
-        g = jax.vmap(jax.grad(censored_entropy, (0, 1)))(mus, ls)
-        assert h.dtype == jnp.float32 and np.all(np.isfinite(h)) and np.all(np.isfinite(np.asarray(g)))
-        with jax.enable_x64(True):
-            h64 = jax.vmap(censored_entropy)(jnp.asarray(mus, jnp.float64), jnp.asarray(ls, jnp.float64))
-            g64 = jax.vmap(jax.grad(censored_entropy, (0, 1)))(jnp.asarray(mus, jnp.float64), jnp.asarray(ls, jnp.float64))
-        np.testing.assert_allclose(h, h64, atol=2e-5)
-        np.testing.assert_allclose(np.asarray(g), np.asarray(g64), rtol=1e-4, atol=2e-3)
+    mus = np.array([-1e4, -30.0, -5.0, -1.001, -1.0, -0.999, 0.0, 0.9, 0.999, 1.0, 1.001, 2.0, 30.0, 1e4, 1e30])
+    mus, ls = (x.ravel() for x in np.meshgrid(mus, [-5.0, -3.0, 0.0, 1.0]))
+    values_and_grads = jax.jit(jax.vmap(jax.value_and_grad(censored_entropy, (0, 1))))
+    h, g = values_and_grads(jnp.asarray(mus, jnp.float32), jnp.asarray(ls, jnp.float32))
+    assert h.dtype == jnp.float32 and np.all(np.isfinite(h)) and np.all(np.isfinite(np.asarray(g)))
+    with jax.enable_x64(True):
+        h64, g64 = values_and_grads(jnp.asarray(mus, jnp.float64), jnp.asarray(ls, jnp.float64))
+    np.testing.assert_allclose(h, h64, atol=2e-5)
+    np.testing.assert_allclose(np.asarray(g), np.asarray(g64), rtol=1e-4, atol=2e-3)
     # mu far outside: all mass at one bound, H -> 0; sigma -> 0 inside: the Gaussian's differential entropy
     np.testing.assert_allclose(censored_entropy(jnp.array([50.0, -50.0]), jnp.array([0.0, 0.0])), 0.0, atol=1e-6)
     np.testing.assert_allclose(censored_entropy(jnp.array(0.0), jnp.array(-5.0)), -5.0 + 0.5 * np.log(2 * np.pi * np.e),
