@@ -266,13 +266,16 @@ def _base_env(env: str) -> tuple[str, tuple]:
     return VARIANTS.get(env, (env, ()))
 
 
-def _native_model(env: str):
-    """(MjModel with our solver options, n_frames) of our env (envs.native_mujoco), quietly."""
+def _native_model(env: str, built=None):
+    """(MjModel with our solver options, n_frames) of our env (envs.native_mujoco), quietly; built: the registered
+    env already made (a BraxEnv: its brax env is reused instead of building another)."""
     from envs.native_mujoco import brax_env, native_model
 
-    base, scale = _base_env(env)
     with _quiet():
-        benv = brax_env(base, mass_scale=scale)
+        benv = getattr(built, "brax_env", None)
+        if benv is None or not hasattr(benv, "sys"):
+            base, scale = _base_env(env)
+            benv = brax_env(base, mass_scale=scale)
         return native_model(benv), int(benv._n_frames)
 
 
@@ -308,17 +311,19 @@ def replay_deviation(env: str, demos: Demonstrations, n: int = REPLAY_SAMPLE, se
     return out
 
 
-def physics_check(source: str, env: str, demos: Demonstrations, env_id: str | None, model=None) -> str | None:
+def physics_check(source: str, env: str, demos: Demonstrations, env_id: str | None, model=None,
+                  built=None) -> str | None:
     """One line for stderr about the source's physics vs ours (None: nothing to say, e.g. not a MuJoCo env).
 
     Replayable envs (REPLAY): a `warning:` when more than REPLAY_SHARE of the sampled transitions deviate >
-    REPLAY_TOL, else a `note:` that they match. Others: a `warning:` from KNOWN_DIFFERENCES, saying no replay ran."""
+    REPLAY_TOL, else a `note:` that they match. Others: a `warning:` from KNOWN_DIFFERENCES, saying no replay ran.
+    model: (MjModel, n_frames) to replay in (tests); built: the registered env, whose model is reused."""
     base = _base_env(env)[0]
     known = KNOWN_DIFFERENCES.get(base)
     origin = f"source env {env_id}" if env_id else "source env not named in the file"
     if base in REPLAY:
         try:
-            dev = replay_deviation(env, demos, model=model)
+            dev = replay_deviation(env, demos, model=model or _native_model(env, built))
         except Exception as exc:  # no mujoco / brax here: fall back on the table
             return (f"warning: {source}: could not replay transitions in our {env} ({_one_line(type(exc).__name__)}); "
                     + (known or "physics not checked"))
@@ -338,13 +343,13 @@ def physics_check(source: str, env: str, demos: Demonstrations, env_id: str | No
 
 
 # --- the command ----------------------------------------------------------------------------------------------------
-def _env_spec(env: str):
-    """The registered env's EnvSpec, quietly; one line if it cannot be built."""
+def _make_env(env: str):
+    """The registered env, built quietly (its `spec`; a brax env's model for the replay); one line if it cannot be."""
     try:
         from envs import registry
 
         with _quiet():
-            return registry.make(env).spec
+            return registry.make(env)
     except Exception as exc:  # unknown env, missing optional dependency
         raise ImportFailure(_one_line(f"--env '{env}': {exc}")) from None
 
@@ -374,10 +379,11 @@ def convert(kind: str, source: str, out: str, env: str, terminal: str = "auto", 
         raise ImportFailure(f"{out} is a directory")
     decoded, meta = read_source(kind, source)
     check_source_env(source, meta.get("env_id"), env, force_env)
-    spec = _env_spec(env)
+    built = _make_env(env)
+    spec = built.spec
     demos = to_demonstrations(env, episodes_for(kind, source, decoded, terminal), _expected(spec, env), source)
     check_plausible(source, demos, getattr(spec, "episode_length", None))
-    line = physics_check(source, env, demos, meta.get("env_id"))
+    line = physics_check(source, env, demos, meta.get("env_id"), built=built)
     if line:
         print(line, file=sys.stderr)
     return _write(out, demos, env)

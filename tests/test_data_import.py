@@ -1,10 +1,7 @@
 """Converters from imitation / Minari demonstrations to our npz (mairl_jax/data_import.py), on small files written
 here in those libraries' layouts (with `datasets` / `h5py`; those tests skip where the packages are missing)."""
-import importlib.util
 import json
 import pickle
-import sys
-import types
 
 import numpy as np
 import pytest
