@@ -125,3 +125,19 @@ def test_a_crashing_reader_is_one_line(tmp_path, capsys, monkeypatch):
     rc = data.main(["import", "imitation", str(src), str(tmp_path / "o.npz"), "--env", "pointmass"])
     err = capsys.readouterr().err
     assert rc == 2 and err == f"error: cannot read {src}: the reader crashed (signal 11, SIGSEGV)\n"
+
+
+def test_the_real_process_prints_one_line_and_exits_2(tmp_path):
+    """The CLI as users run it: no traceback or library chatter around the one error line, nothing on stdout."""
+    import subprocess
+    import sys
+
+    src = _write_hdf5(tmp_path / "main_data.hdf5")
+    src.write_bytes(src.read_bytes()[:300])  # truncated
+    out = tmp_path / "o.npz"
+    proc = subprocess.run([sys.executable, "-m", "mairl_jax.data", "import", "minari", str(src), str(out),
+                           "--env", "pointmass"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2 and proc.stdout == "", proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: cannot read {src}: "), proc.stderr
+    assert not out.exists()
