@@ -54,6 +54,7 @@ def enable(setting: str | None) -> str | None:
     except OSError:
         return None  # an unwritable cache directory must not stop a run: it only costs compile time
     jax.config.update("jax_compilation_cache_dir", str(path))
-    # small programs too (the default skips compiles under 1 s, which are most of a CPU run's evaluation programs)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:  # else the user's threshold stands
+        # small programs too (the default skips compiles under 1 s: most of a CPU run's evaluation programs)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     return str(path)
