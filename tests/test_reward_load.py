@@ -192,3 +192,69 @@ def test_brax_relabel():
     s2 = wrapped.step(s, a)
     np.testing.assert_allclose(float(s2.reward), float(jnp.sum(s2.obs) - 1.5 * benv.action_size), rtol=1e-6)
     np.testing.assert_allclose(float(s2.info["true_reward"]), float(benv.step(benv.reset(jax.random.PRNGKey(0)), a).reward))
+
+
+def _tree(root: Path) -> dict:
+    return {str(p.relative_to(root)): (p.stat().st_mode, None if p.is_dir() else p.read_bytes())
+            for p in sorted(root.rglob("*"))}
+
+
+def test_loading_never_writes_into_the_run_dir_and_skips_a_damaged_newest_step(tmp_path):
+    """A damaged newest step is skipped for the older good one, not renamed: the run dir is left as it was (a
+    read-only run dir loads too)."""
+    from mairl_jax.digest import state_digest
+
+    cfg, env_obj, harness, state = _init_run(tmp_path, "mairl", "gridworld", "s")
+    run = Path(cfg.run_dir)
+    _, store, _ = loop.restore(run, 3, state)
+    later = state.replace(iteration=state.iteration + 5)
+    loop.save_checkpoint(store, 5, later, 0.0)
+    store.close()
+    (run / "checkpoints" / "step_5" / "meta.json").write_text("{damaged")
+    before = _tree(run)
+    modes = {p: p.stat().st_mode for p in [run, *run.rglob("*")] if p.is_dir()}
+    for p in modes:
+        p.chmod(0o555)  # read-only (root writes anyway: the tree comparison is what proves it)
+    try:
+        with pytest.warns(UserWarning, match="step 5 is damaged; loaded step 0"):
+            loaded = open_run(run)
+    finally:
+        for p, mode in modes.items():
+            p.chmod(mode)
+    assert loaded.step == 0 and state_digest(loaded.state) == state_digest(state)
+    assert _tree(run) == before
+
+
+def test_sweep_dirs_load_a_seed_and_name_the_seed_dirs(tmp_path):
+    """A sweep's seed dir loads that seed's slice of the grid point's vmapped checkpoint; the grid point itself is
+    one line naming its seed dirs."""
+    from mairl_jax import sweep as sweep_module
+    from mairl_jax.digest import state_digest
+    from mairl_jax.rundir import prepare_run_dir
+    from mairl_jax.sweep_args import GridPoint, parse_args
+    from mairl_jax.sweep_program import SeedSweep
+
+    args = parse_args(["--seeds", "2", "--run-dir", str(tmp_path / "sw"), "--env", "gridworld", "--preset", "tiny",
+                       "--demo-episodes", "4"])
+    point = GridPoint()
+    cfg = sweep_module.point_config(args, point)
+    point_dir = sweep_module.prepare_point_dir(cfg, args, point, 2, False)
+    env_obj, demos, expert = inputs.load_expert(cfg, point_dir)
+    harness = dispatch.harness_for(cfg, env_obj, demos, expert)
+    program = SeedSweep(None, None, 2, jax.devices()[:1], harness=harness)
+    for k in range(2):
+        prepare_run_dir(dataclasses.replace(cfg, seed=k, run_dir=str(point_dir / f"seed_{k}")))
+    state = program.init_state()
+    _, store, _ = loop.restore(point_dir, 3, state, sweep_module._iteration)
+    loop.save_checkpoint(store, 0, state, 0.0)
+    store.close()
+
+    with pytest.raises(RunDirError, match=r"^error: .*base is a sweep's grid point, not one run; load one of its "
+                                          r"seed dirs: .*base/seed_0, .*base/seed_1$"):
+        open_run(point_dir)
+    run = open_run(point_dir / "seed_1")
+    assert run.cfg.seed == 1 and run.step == 0
+    assert state_digest(run.state) == state_digest(jax.tree_util.tree_map(lambda x: np.asarray(x)[1], state))
+    pi = actor.from_run(run)  # usable as a single run's
+    obs = jax.vmap(env_obj.reset)(jax.random.split(jax.random.PRNGKey(0), 3)).obs
+    assert pi.mode(obs).shape == (3, env_obj.spec.act_dim)
