@@ -231,6 +231,26 @@ def test_no_upward_imports():
         f"{a} (layer {layer(a)}) line {line} imports {b} (layer {layer(b)})" for a, line, b in found)
 
 
+def test_mujoco_mjx_warp_lines_are_silenced_unless_verbose():
+    """mujoco-mjx prints "Failed to import warp" (no logger) when its optional warp backend is absent: envs'
+    import hook (envs/_quiet.py) drops those lines; MAIRL_VERBOSE=1 keeps them."""
+    import importlib.util
+    import os
+    import subprocess
+
+    if importlib.util.find_spec("mujoco") is None or importlib.util.find_spec("warp") is not None:
+        import pytest
+
+        pytest.skip("needs mujoco without warp")
+    cmd = [sys.executable, "-c", "import envs, mujoco.mjx; print('imported')"]
+    for verbose, shown in (("0", False), ("1", True)):
+        env = dict(os.environ, JAX_PLATFORMS="cpu", MAIRL_VERBOSE=verbose)
+        out = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, out.stderr
+        assert out.stdout.rstrip().endswith("imported")
+        assert ("Failed to import warp" in out.stdout + out.stderr) == shown, (verbose, out.stdout, out.stderr)
+
+
 if __name__ == "__main__":
     g = import_graph()
     print(f"{len(g)} modules, {sum(len(d) for d in g.values())} imports between them")
