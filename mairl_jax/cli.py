@@ -136,7 +136,7 @@ class RunDirGuard:
         after = self._snapshot()
         return any(p.name == "metrics.jsonl" and size > max(self.before.get(p, 0), 0) for p, size in after.items())
 
-    def _restore_configs(self) -> None:
+    def restore_configs(self) -> None:
         """Writes back each config.json that the run changed (atomically)."""
         from mairl_jax.fsio import atomic_write_text
 
@@ -162,7 +162,7 @@ class RunDirGuard:
                     path.unlink()
             except FileNotFoundError:
                 pass
-        self._restore_configs()
+        self.restore_configs()
         if self.top_created is not None:  # directories the run created above and at the root, if now empty
             p = self.root.absolute()
             while True:
@@ -206,7 +206,9 @@ def run_reported(fn, *extra_errors, run_dir=None):
         return None, EXIT_IO
     except BaseException as err:
         code = _report(err, guard, run_dir, extra_errors)
-        if code == EXIT_HALTED:
+        if code == EXIT_HALTED:  # its metrics and checkpoints are the diagnosis: kept; an extend's config undone
+            if guard is not None and not guard.wrote_checkpoint():
+                guard.restore_configs()
             return None, code
         if guard is not None and not guard.wrote_checkpoint():
             guard.rollback()

@@ -258,3 +258,14 @@ def test_sweep_dirs_load_a_seed_and_name_the_seed_dirs(tmp_path):
     pi = actor.from_run(run)  # usable as a single run's
     obs = jax.vmap(env_obj.reset)(jax.random.split(jax.random.PRNGKey(0), 3)).obs
     assert pi.mode(obs).shape == (3, env_obj.spec.act_dim)
+
+
+@pytest.mark.parametrize("text,message", [("{not json", "cannot read .*config.json"),
+                                          ("[1, 2]", "cannot read .*config.json: expected a JSON object"),
+                                          ('{"algo": "mairl", "nope": 1}', "cannot read .*config.json: .*nope")])
+def test_a_garbage_config_is_one_line_for_the_loaders(tmp_path, text, message):
+    (tmp_path / "config.json").write_text(text)
+    for load in (reward.load, actor.load):
+        with pytest.raises(RunDirError, match=f"^error: {message}") as info:
+            load(tmp_path)
+        assert "\n" not in str(info.value)
