@@ -19,7 +19,7 @@ FAST_XLA := --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_pass
 $(BIN)/.installed: pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e ".[mujoco,test]"
+	$(BIN)/pip install -q -e ".[mujoco,test,import]"
 	touch $@
 
 venv: $(BIN)/.installed
