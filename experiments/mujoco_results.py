@@ -34,20 +34,26 @@ def sweep_command(env: str, seeds: int, reward_input: str, gradient: str, run_di
             reward_input, "--train.gradient", gradient, "--run-dir", str(run_dir), *extra]
 
 
-def time_to_target(seed_rows: list[list[dict]], expert: float, random: float, target: float = TARGET):
-    """(minutes, env_steps) at the first evaluation whose mean normalized return over seeds >= target, else
-    (None, None). seed_rows: per seed, the metrics.jsonl rows (same iterations for every seed of a sweep)."""
+def seed_curve(seed_rows: list[list[dict]], expert: float, random: float, key: str = "return_mean"):
+    """[(wall minutes, env steps, mean normalized `key` over seeds)] at the evaluations every seed has.
+    seed_rows: per seed, the metrics.jsonl rows (same iterations for every seed of a sweep)."""
     by_iter: dict[int, list[dict]] = {}
     for rows in seed_rows:
         for r in rows:
-            if "return_mean" in r:
+            if key in r:
                 by_iter.setdefault(int(r["iteration"]), []).append(r)
-    for it in sorted(by_iter):
-        rows = by_iter[it]
-        if len(rows) == len(seed_rows):
-            norm = np.mean([(r["return_mean"] - random) / (expert - random) for r in rows])
-            if norm >= target:
-                return float(max(r["wall_s"] for r in rows) / 60.0), int(rows[0]["env_steps"])
+    return [(float(max(r["wall_s"] for r in rows) / 60.0), int(rows[0]["env_steps"]),
+             float(np.mean([(r[key] - random) / (expert - random) for r in rows])))
+            for it, rows in sorted(by_iter.items()) if len(rows) == len(seed_rows)]
+
+
+def time_to_target(seed_rows: list[list[dict]], expert: float, random: float, target: float = TARGET,
+                   key: str = "return_mean"):
+    """(minutes, env_steps) at the first evaluation whose mean normalized `key` over seeds >= target, else
+    (None, None); wall clock from the run's start, compile included."""
+    for minutes, steps, norm in seed_curve(seed_rows, expert, random, key):
+        if norm >= target:
+            return minutes, steps
     return None, None
 
 
@@ -61,6 +67,7 @@ def env_record(env: str, seeds: int, reward_input: str, gradient: str, point_dir
     rows = [read_jsonl(point_dir / f"seed_{k}" / "metrics.jsonl") for k in range(seeds)]
     expert, random = summaries[0]["expert_return"], summaries[0]["random_return"]
     minutes, steps = time_to_target(rows, expert, random)
+    mean_minutes, mean_steps = time_to_target(rows, expert, random, key="return_mean_action")
     sweep = json.loads((point_dir / "sweep.json").read_text())
     return {
         "env": env, "algo": "mairl", "reward_input": reward_input, "gradient": gradient, "seeds": list(range(seeds)),
@@ -71,6 +78,12 @@ def env_record(env: str, seeds: int, reward_input: str, gradient: str, point_dir
         "expert_return": expert, "random_return": random,
         "per_seed_normalized_return": [s["normalized_return"] for s in summaries],
         "minutes_to_0.9": minutes, "env_steps_to_0.9": steps,
+        "minutes_to_0.9_mean_action": mean_minutes, "env_steps_to_0.9_mean_action": mean_steps,
+        "minutes_to_0.8": time_to_target(rows, expert, random, 0.8)[0],
+        "curve": seed_curve(rows, expert, random), "curve_mean_action": seed_curve(rows, expert, random,
+                                                                                   "return_mean_action"),
+        "compile_s": summaries[0].get("compile_s"), "preset": json.loads((point_dir / "config.json").read_text())
+        .get("config", {}).get("preset"),
         "train_wall_s": sweep["train_wall_s"], "env_steps": summaries[0]["env_steps"],
         "command": shlex.join(["python", *cmd[1:]]),
     }
@@ -87,7 +100,7 @@ def bench(env: str, gradient: str, extra: list[str]) -> dict | None:
 
 def merge(out: Path, records: list[dict]) -> None:
     """Writes records into out, replacing earlier ones of the same env/algo/reward_input/gradient."""
-    key = lambda r: (r["env"], r["algo"], r["reward_input"], r["gradient"])
+    key = lambda r: (r["env"], r["algo"], r["reward_input"], r["gradient"], r.get("card"), r.get("preset"))
     old = json.loads(out.read_text())["records"] if out.exists() else []
     new_keys = {key(r) for r in records}
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -103,6 +116,56 @@ def markdown_row(r: dict) -> str:
             f"| {fmt(r['normalized_return_mean_action'])} | {minutes} | {ratio} | {r['card']} |")
 
 
+def wallclock_figure(records: list[dict], path: Path) -> Path:
+    """Mean normalized return over seeds against wall minutes (compile included), sampled policy solid and mean
+    action dashed, one colour per (env, card, preset); the 0.8 / 0.9 targets dotted."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    envs = sorted({r["env"] for r in records})
+    fig, axes = plt.subplots(1, len(envs), figsize=(5.5 * len(envs), 3.8), squeeze=False)
+    for ax, env in zip(axes[0], envs):
+        for i, r in enumerate(x for x in records if x["env"] == env and x.get("curve")):
+            colour = f"C{i}"
+            name = f"{r.get('card', '?')} {r.get('preset') or ''} ({len(r['seeds'])} seeds)"
+            for key, style in (("curve", "-"), ("curve_mean_action", "--")):
+                pts = r.get(key) or []
+                if pts:
+                    ax.plot([p[0] for p in pts], [p[2] for p in pts], style, color=colour, marker=".",
+                            label=name + (" mean action" if style == "--" else " sampled"))
+        for target in (0.8, 0.9):
+            ax.axhline(target, color="grey", lw=0.7, ls=":")
+        ax.set_title(env)
+        ax.set_xlabel("wall minutes (compile included)")
+        ax.set_ylabel("normalized return")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def aggregate(dirs: list[str], card: str | None, commit: str | None) -> list[dict]:
+    """Records of finished sweeps (each DIR is a sweep's --run-dir; its grid point `base`), e.g. runs made on
+    the GPU machine and brought back; card / commit name where they ran (default: here)."""
+    records = []
+    for d in dirs:
+        point = Path(d) / "base"
+        sweep = json.loads((point / "sweep.json").read_text())
+        cfg = json.loads((point / "config.json").read_text()).get("config", {})
+        seeds = len(sweep["seeds"])
+        cmd = ["python", "-m", "mairl_jax.sweep", "--env", sweep["env"], "--seeds", str(seeds), "--run-dir", d]
+        rec = env_record(sweep["env"], seeds, cfg.get("reward_input", "s,a"), cfg.get("train", {}).get("gradient", "model"),
+                         point, cmd)
+        rec.update(card=card or device(), commit=commit or git_commit(), command=None)
+        records.append(rec)
+    return records
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--envs", default="halfcheetah,ant")
@@ -112,8 +175,19 @@ def main(argv=None) -> int:
     p.add_argument("--runs-dir", default=str(ROOT / "runs" / "mujoco"))
     p.add_argument("--out", default=str(RESULTS / "mujoco.json"))
     p.add_argument("--no-bench", action="store_true", help="skip the throughput benchmark")
+    p.add_argument("--aggregate", default=None, help="comma-separated finished sweep dirs: record them, run nothing")
+    p.add_argument("--card", default=None, help="with --aggregate: the card the sweeps ran on")
+    p.add_argument("--commit", default=None, help="with --aggregate: the commit they ran")
+    p.add_argument("--figure", default=str(RESULTS / "mujoco_wallclock.png"))
     args, extra = p.parse_known_args(argv)
     extra = [a for a in extra if a != "--"]
+    if args.aggregate:
+        records = aggregate([d for d in args.aggregate.split(",") if d], args.card, args.commit)
+        for r in records:
+            print(markdown_row(r), flush=True)
+        merge(Path(args.out), records)
+        wallclock_figure(json.loads(Path(args.out).read_text())["records"], Path(args.figure))
+        return 0
     records, failed = [], []
     for env in [e for e in args.envs.split(",") if e]:
         run_dir = Path(args.runs_dir) / f"{env}-{args.gradient}-{args.reward_input.replace(',', '')}"
@@ -124,11 +198,12 @@ def main(argv=None) -> int:
             continue
         rec = env_record(env, args.seeds, args.reward_input, args.gradient, run_dir / "base", cmd)
         b = None if args.no_bench else bench(env, args.gradient, extra)
-        rec.update(throughput_ratio=b and b["throughput_ratio"], pure_sim_steps_per_s=b and b["pure_sim_steps_per_s"],
+        rec.update(throughput_ratio=b and b["throughput_ratio"], sim_steps_per_s=b and b["sim_steps_per_s"],
                    train_steps_per_s=b and b["train_steps_per_s"], commit=git_commit(), card=device())
         records.append(rec)
         print(markdown_row(rec), flush=True)
     merge(Path(args.out), records)
+    wallclock_figure(json.loads(Path(args.out).read_text())["records"], Path(args.figure))
     if failed:
         print(f"failed: {', '.join(failed)}", file=sys.stderr)
     return 1 if failed else 0
