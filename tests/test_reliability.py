@@ -10,6 +10,9 @@ subprocess SIGTERM / SIGKILL cases where the process itself is the point):
              non-finite guard); a sweep keeps going and lists the seeds under `halted`
 
 maxent_irl and lp_irl are left out: they are one-shot tabular solvers with no training loop to interrupt.
+
+  kill -9    experiments/kill_resume.py reduced: 3 SIGKILLs of a GridWorld tiny MAIRL run in a subprocess (at a
+             random moment, during a checkpoint save, during finalize), each resumed to the reference state_digest
 """
 import io
 import json
@@ -145,3 +148,25 @@ def test_interrupt_budget_and_halt_through_the_host_loop(algo, case, reference, 
             assert rows[0]["nonfinite"] == 0 and rows[-1]["nonfinite"] == CHUNK, rows
             steps = sorted(int(p.name.split("_")[1]) for p in (run_dir / "checkpoints").glob("step_*"))
             assert steps[-1] == CHUNK, steps
+
+
+def test_kill_9_at_random_moments_resumes_to_the_same_state(tmp_path):
+    """The reduced, seeded kill_resume: every trial is killed while running and resumes to the reference state."""
+    from conftest import CACHE
+    from experiments import kill_resume
+
+    out = tmp_path / "kills.json"
+    env = {"JAX_COMPILATION_CACHE_DIR": str(CACHE)}
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        code = kill_resume.main(["--trials", "3", "--seed", "0", "--cases", "gridworld-mairl", "--no-warm",
+                                 "--root", str(tmp_path / "runs"), "--out", str(out)])
+    finally:
+        for k, v in saved.items():
+            os.environ.pop(k) if v is None else os.environ.__setitem__(k, v)
+    record = json.loads(out.read_text())
+    assert code == 0 and record["ok"] == record["trials"] == 3, record["results"]
+    assert [r["moment"] for r in record["results"]] == ["random", "save", "finalize"]
+    saves = [r for r in record["results"] if r["moment"] == "save"]
+    assert all(r["killed"] and r["moment_reached"] for r in saves), saves
