@@ -28,6 +28,10 @@ Orbax gives atomic saves but does not checksum contents; `digest.state_digest`
 in the sidecar is what lets a restore detect flipped or truncated files, a
 state directory swapped for another one, or a torn write after a power cut.
 
+A save the file system refuses (disk full, ...) raises CheckpointWriteError, one line, after removing its
+staging directory: the newest committed step is unchanged and stays the resume point. `read_only=True`
+(loaders) never creates, renames or deletes anything: a bad step is skipped, not set aside.
+
 Assumptions: one writer process per directory on a local (POSIX) file system;
 single-host states (every array fully addressable from this process).
 

@@ -3,8 +3,10 @@
 The only module that reads argv. `--preset` and `--env` pick the defaults (paper / tiny / cpu); every other
 field can be overridden (`--train.iterations 100`). `--help` documents every field; `--list-envs` prints the
 registered env names. Every value is checked (`validate.check_config`), and the input files it names are read
-(`validate.check_inputs`), BEFORE anything is written; a failed run that wrote no checkpoint leaves the run
-directory as it found it (files it created are removed again), so fixing the flag and rerunning just works.
+(`validate.check_inputs`), and sizes that cannot fit the device are refused (`memory.check`), BEFORE anything is
+written or compiled; a failed run that wrote no checkpoint leaves the run directory as it found it (files it
+created are removed again, a config.json it rewrote is put back), so fixing the flag and rerunning just works.
+One process at a time per run directory (rundir.lock).
 Rerunning a finished run says so in one line (exit 0); rerunning it with a raised `--train.iterations` extends it
 from its last checkpoint.
 
@@ -12,7 +14,8 @@ Errors are one line on stderr. Exit codes (the same for `python -m mairl_jax.swe
     0    done
     2    bad input: a config value out of range, bad demonstrations / reward map, a changed config, checkpoints
     3    the run halted (train.max_nonfinite non-finite policy updates in a row)
-    4    the run directory cannot be created or written (a file is in the way, no permission, disk full, ...)
+    4    the run directory cannot be created or written (a file is in the way, no permission, disk full, ...),
+         another run holds it, or the device's memory ran out
     130  interrupted (Ctrl-C / SIGTERM): "checkpoint written" when one was, else "nothing written"
 """
 from __future__ import annotations
