@@ -48,8 +48,9 @@ class Part:
     bytes: int
 
 
-def parts(cfg: Config, d: Dims) -> list[Part]:
-    """The memory a run of cfg holds at once, part by part (lower bounds, see the module docstring)."""
+def parts(cfg: Config, d: Dims, seeds: int = 1) -> list[Part]:
+    """The memory a run of cfg holds at once, part by part (lower bounds, see the module docstring); `seeds`: a
+    sweep's vmapped seeds (every part but the shared demonstrations is per seed)."""
     t, n, T = cfg.train, cfg.train.num_envs, cfg.train.horizon
     trans = 2 * d.obs + d.act + 2  # s, a, s', term, done
     rows = max(t.buffer_size // n, 1)
@@ -67,6 +68,7 @@ def parts(cfg: Config, d: Dims) -> list[Part]:
              cfg.dynamics.batch * (trans + tokens) * FLOAT if pathwise else 0),
         Part("evaluation envs", "--train.eval-episodes", t.eval_episodes, 2 * t.eval_episodes * trans * FLOAT),
     ]
+    out = [dataclasses.replace(p, bytes=p.bytes * seeds) for p in out]
     if cfg.demos is None and cfg.env == "gridworld":
         out.append(Part("generated demonstrations", "--demo-episodes", cfg.demo_episodes,
                         cfg.demo_episodes * cfg.demo_steps * trans * FLOAT))
@@ -94,15 +96,16 @@ def show(n: float) -> str:
     return f"{int(n)} B"
 
 
-def refusal(cfg: Config, d: Dims, available: int, what: str) -> Optional[str]:
+def refusal(cfg: Config, d: Dims, available: int, what: str, seeds: int = 1) -> Optional[str]:
     """The one-line refusal if the bound of cfg exceeds `available` bytes, else None."""
-    ps = parts(cfg, d)
+    ps = parts(cfg, d, seeds)
     total = sum(p.bytes for p in ps)
     if total <= available:
         return None
     big = max(ps, key=lambda p: p.bytes)
-    return (f"{big.flag} {big.value}: the run needs at least {show(total)} ({big.name}: {show(big.bytes)}) but the "
-            f"device has {show(available)} ({what}); lower it")
+    per = f" for {seeds} seeds" if seeds > 1 else ""
+    return (f"{big.flag} {big.value}: the run needs at least {show(total)}{per} ({big.name}: {show(big.bytes)}) but "
+            f"the device has {show(available)} ({what}); lower it")
 
 
 def spec_dims(cfg: Config) -> Dims:
@@ -113,16 +116,24 @@ def spec_dims(cfg: Config) -> Dims:
     return Dims(spec.obs_dim, spec.act_dim)
 
 
+def sweep_seeds_per_device(seeds: int, devices: Optional[int] = None) -> int:
+    """How many of a sweep's seeds one device holds (the seed axis is sharded over the devices; padded)."""
+    import jax
+
+    return -(-seeds // (devices or jax.device_count()))
+
+
 def check(cfg: Config, available: Optional[tuple[int, str]] = None,
-          dims: Callable[[Config], Dims] = spec_dims) -> None:
+          dims: Callable[[Config], Dims] = spec_dims, seeds: int = 1) -> None:
     """Raises ValueError (one line: the flag, the bytes needed and available) if cfg cannot fit; see the module
-    docstring. Nothing is compiled; the env is built only when its sizes decide."""
+    docstring. Nothing is compiled; the env is built only when its sizes decide. `seeds`: a sweep's seeds on one
+    device (sweep_seeds_per_device)."""
     available, what = available or device_bytes()
-    low = refusal(cfg, Dims(1, 1), available, what)
+    low = refusal(cfg, Dims(1, 1), available, what, seeds)
     if low is not None:
         raise ValueError(low)
-    if refusal(cfg, Dims(MAX_DIM, MAX_DIM), available, what) is None:
+    if refusal(cfg, Dims(MAX_DIM, MAX_DIM), available, what, seeds) is None:
         return
-    message = refusal(cfg, dims(cfg), available, what)
+    message = refusal(cfg, dims(cfg), available, what, seeds)
     if message is not None:
         raise ValueError(message)

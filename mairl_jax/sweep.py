@@ -277,7 +277,7 @@ def sweep(args: SweepArgs) -> list[dict]:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the process exit code (as mairl_jax.cli: 2 bad input, 3 the run stopped, 4 the run
     directory cannot be written, 130 interrupted)."""
-    from mairl_jax import cli, validate
+    from mairl_jax import cli, memory, validate
 
     argv = sys.argv[1:] if argv is None else list(argv)
 
@@ -289,6 +289,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             cfg = point_config(args, point)
             validate.check_config(cfg)
             validate.check_inputs(cfg)
+            memory.check(cfg, seeds=memory.sweep_seeds_per_device(args.seeds, args.devices))
         validate.check_run_dir(sweep_root(args))
         enable_compile_cache(args)
         return args

@@ -191,6 +191,9 @@ CASES = [
          "--train.num-envs 10000000: the run needs at least", patch=_small_device),
     Case("eval-episodes-too-big", ("--train.eval-episodes", "1000000000"), 2,
          "--train.eval-episodes 1000000000: the run needs at least 40.0 GB", patch=_small_device),
+    Case("sweep-seeds-times-sizes-too-big", ("--seeds", "1000", "--train.num-envs", "10000", "--train.buffer-size",
+                                               "10000"), 2, "the run needs at least 55.5 GB for 1000 seeds",
+         patch=_small_device, entry="sweep"),
     Case("buffer-too-big", ("--train.buffer-size", "4000000000"), 2, "--train.buffer-size 4000000000: the run needs",
          patch=_small_device),
 ]
