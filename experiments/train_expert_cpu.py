@@ -3,6 +3,11 @@
     python -m experiments.train_expert_cpu --env halfcheetah [ant] --max-minutes 30 [--episodes 50]
         [--out-dir experiments/experts] [--out FILE.npz] [--params FILE.pkl] [--sim-threads 1] [--tiny]
     python -m experiments.train_expert_cpu --env halfcheetah --check-sim 30     # native vs MJX, JSON
+    python -m experiments.train_expert_cpu --list-envs                          # every env --env takes
+
+Any registered env trains (envs.registry; nothing here is keyed by an env's name): an env that takes a `backend`
+(brax's envs, their variants, UR5) trains on backend 'native' and is recorded on 'mjx' (BraxEnv), a pure-JAX env
+(pointmass, gridworld) trains and records on itself. Episode lengths default to the env's own time limit.
 
 Why: brax PPO on MJX runs at ~1,000 env steps/s on the 2-core CPU dev machine; MuJoCo's C engine simulates the
 very same MjModel at ~30,000 env steps/s per core. So the expert is trained natively and only the
@@ -27,7 +32,7 @@ project's one native simulator): the brax env's own reset / step / reward / obse
 physics (n_frames substeps with ctrl = action) stepped by MuJoCo's C engine in a mujoco.batch.Batch, on the brax
 env's own MjModel (System.mj_model) with the System's solver options copied over (brax's mjx ant sets Newton, 1
 iteration, 4 line-search steps and no Euler damping through sys.tree_replace, which does not touch mj_model).
-Generic, so every brax env with an mjx backend trains here (hopper and walker2d have PPO_CONFIGS; untuned). Before
+Generic, so every brax env with an mjx backend trains here (one set of PPO defaults; tuned on halfcheetah only). Before
 this simulator was shared, this script had its own per-env numpy re-implementation of halfcheetah / ant (measured,
 64 envs, 2-core machine, idle: halfcheetah 35k env steps/s on 1 thread; the shared one adds one jitted JAX call
 per step, see docs/RESULTS.md "Native MuJoCo backend (CPU)"). BraxEnv's time limit: truncation at episode_length,
@@ -52,21 +57,22 @@ the recorded s_{t+1} (meta sim_check_one_step; the obs does not carry the solver
 halfcheetah expert, 50k transitions, max 5.5e-3, mean 3.2e-5; ant, whose 1-iteration solve depends strongly
 on the warmstart: max 14, mean 1.6e-2).
 
-PPO (train_ppo): the project's PPO (mairl_jax.baselines.ppo: gae, ppo_objective, minibatch_epochs) on this
-script's numpy env loop and networks, one jitted update per iteration (num_epochs x num_minibatches Adam steps
-in a lax.scan). Gaussian policy with state-independent log std, actions clipped to [-1, 1] for the env (the
-log-prob is of the unclipped sample), deterministic policy = clip(mean); tanh MLPs (64, 64) for policy and
-value, orthogonal init; observation normalisation (running mean/std, clipped to +-10, saved with the params and
-applied inside make_policy); reward normalisation by the running std of the discounted return; GAE(0.95);
-time-limit truncations bootstrapped with V(true s_{t+1}); clipped surrogate 0.2, value cost 0.5, entropy 1e-3,
-grad-norm clip 0.5, lr 3e-4 decayed linearly to 0 over max(steps / num_timesteps, wall / max_minutes).
-64 envs x 64-step unrolls (4,096 steps per update), 10 epochs of 8 minibatches. These are CleanRL-style
-settings (discount 0.99, many epochs on small batches) rather than brax's (0.95, huge batches): on 64 envs the
-batch is 80x smaller than brax's, so samples are reused more. `--max-minutes` (default 30, compile included)
-stops at the first update past the budget and keeps the latest parameters. ant: the same, entropy cost 0,
-50M steps (the guard stops it first). The run is deterministic while the step fraction drives the lr decay
-(throughput > num_timesteps / (60 max_minutes), 11.1k steps/s for halfcheetah's defaults); below that the
-wall clock does and runs differ.
+PPO (train_ppo): the project's PPO, mairl_jax.baselines.ppo.Ppo (collect through the env inside jit, GAE
+bootstrapped from V(true s_{t+1}) at time limits, clipped surrogate, value MSE, entropy bonus, Adam with global-norm
+clipping), with the project's policy (mairl_jax.policy.Policy: a clipped Gaussian with a state-dependent std on
+continuous envs, Bernoulli on EnvSpec.binary_actions, categorical on discrete envs; mairl_jax.networks.MLP) and
+normaliser (mairl_jax.normalizer: fit to num_envs x explore_steps random-action transitions, then fixed; the
+identity for one-hot envs). The host adds what Ppo leaves to its caller: rewards divided by the running std of
+the discounted return (RunningMeanStd), the wall-clock guard (`--max-minutes`, compile included, stops at the
+first iteration past it and keeps the latest parameters), evaluation and logging. One PPOConfig for every env:
+tanh MLPs (64, 64), discount 0.99, GAE(0.95), 64 envs x 64-step unrolls (4,096 steps per update), 10 epochs of 8
+minibatches, lr 3e-4 (constant), clip 0.2, value cost 0.5, entropy 1e-3, grad-norm clip 0.5; the flags
+--num-timesteps, --num-envs, --train-seed override it.
+
+The measurements below were made with this script's previous PPO (its own numpy loop, networks and running
+observation normaliser, lr decay, per-env settings: halfcheetah and ant seed 1, ant entropy 0 and 50M steps;
+commit 445aa2e), which produced the shipped halfcheetah and ant experts; the generic trainer has not been run
+to convergence yet.
 
 Measured (this 2-core CPU, another job using ~1 core throughout; --max-minutes 30, 50 demo episodes x 1000):
   halfcheetah seed 0: 20.0M steps in 1216 s (16.4k env steps/s end to end; sim alone 34k/s; time split sim
@@ -96,19 +102,19 @@ import warnings
 
 import numpy as np
 
-from envs.native_mujoco import NativeVecEnv, brax_env, native_model  # noqa: E402,F401  (the native simulator)
+from envs import registry
+from envs.native_mujoco import NativeEnv, NativeVecEnv, brax_env, native_model  # noqa: F401  (the native simulator)
 
-# Envs whose observation is concat(qpos[k:], qvel) (k below): one_step_check rebuilds the engine state from a
-# recorded observation for those; other envs' observations (hopper / walker2d: torso z from the body position,
-# clipped velocities) do not determine the state, and the check is skipped.
-OBS_QPOS_SKIP = {"halfcheetah": 1, "ant": 2}
+PARAMS_FORMAT = "train_expert_cpu.ppo/2"
 
 
 # ==================================================================================================
-# PPO (JAX update, numpy env)
+# PPO: mairl_jax.baselines.ppo.Ppo on any registered env
 # ==================================================================================================
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class PPOConfig:
+    """One set of defaults for every env (the CLI's --num-timesteps / --num-envs / --train-seed override it)."""
+
     num_timesteps: int = 20_000_000  # upper bound; --max-minutes usually stops first
     num_envs: int = 64
     unroll_length: int = 64  # batch per update = num_envs * unroll_length
@@ -117,95 +123,72 @@ class PPOConfig:
     discounting: float = 0.99
     gae_lambda: float = 0.95
     learning_rate: float = 3e-4
-    anneal_lr: bool = True  # linear decay to 0 over max(steps / num_timesteps, wall / max_minutes)
     entropy_cost: float = 1e-3
     clip_eps: float = 0.2
     value_cost: float = 0.5
     max_grad_norm: float = 0.5
     normalize_rewards: bool = True  # divide rewards by the running std of the discounted return
-    init_log_std: float = -0.5
-    policy_hidden: tuple = (64, 64)
-    value_hidden: tuple = (64, 64)
-    episode_length: int = 1000  # training episodes (native); the time limit is a truncation (bootstrapped)
+    hidden: int = 64  # policy and value MLPs: depth x hidden tanh units
+    depth: int = 2
+    init_log_std: float = 0.0  # on top of the exploration actions' std (Policy.init with the normaliser)
+    explore_steps: int = 64  # random-action steps per env that the observation normaliser is fit to
+    episode_length: int | None = None  # training episodes; None: the env's own time limit (a truncation)
     eval_envs: int = 16
     eval_every_s: float = 120.0
     seed: int = 0
 
 
-# halfcheetah seed 1: of the two seeds run (30-minute guard, 20M steps each), seed 0 reached 6624 on MJX with 8 of
-# 50 episodes flipped onto the back, seed 1 9722 with 1 (see the module docstring).
-PPO_CONFIGS = {
-    "halfcheetah": PPOConfig(seed=1),
-    "ant": PPOConfig(num_timesteps=50_000_000, entropy_cost=0.0, seed=1),
-    # Not tuned or run to convergence yet (the generic native simulator covers them; --tiny is tested).
-    "hopper": PPOConfig(num_timesteps=10_000_000),
-    "walker2d": PPOConfig(num_timesteps=20_000_000),
-}
 TINY_OVERRIDES = dict(num_timesteps=4096, num_envs=8, unroll_length=16, num_epochs=2, num_minibatches=2,
-                      episode_length=64, eval_envs=2, eval_every_s=1e9)
-TINY_EPISODES, TINY_EPISODE_LENGTH = 2, 20  # as experiments.train_expert --tiny
-PARAMS_FORMAT = "train_expert_cpu.ppo/1"
+                      explore_steps=16, eval_envs=2, eval_every_s=1e9)
+TINY_EPISODES, TINY_EPISODE_LENGTH = 2, 20  # as experiments.train_expert --tiny (capped at the env's time limit)
+TINY_TRAIN_EPISODE_LENGTH = 64
 
 
-def _mlp_init(key, sizes, out_scale):
-    import jax
-    import jax.numpy as jnp
-
-    layers = []
-    keys = jax.random.split(key, len(sizes) - 1)
-    for i, (k, n_in, n_out) in enumerate(zip(keys, sizes[:-1], sizes[1:])):
-        gain = out_scale if i == len(sizes) - 2 else np.sqrt(2.0)
-        w = jax.nn.initializers.orthogonal(gain)(k, (n_in, n_out), jnp.float32)
-        layers.append({"w": w, "b": jnp.zeros((n_out,), jnp.float32)})
-    return layers
+def default_episode_length(env_name: str) -> int:
+    """The env's own time limit (building a brax env only traces its reset)."""
+    return int(registry.make(env_name).spec.episode_length)
 
 
-def _mlp(layers, x):
-    import jax.numpy as jnp
-
-    for i, layer in enumerate(layers):
-        x = x @ layer["w"] + layer["b"]
-        if i < len(layers) - 1:
-            x = jnp.tanh(x)
-    return x
-
-
-def init_params(key, obs_dim: int, act_dim: int, cfg: PPOConfig) -> dict:
-    import jax
-    import jax.numpy as jnp
-
-    kp, kv = jax.random.split(key)
-    return {
-        "policy": _mlp_init(kp, (obs_dim, *cfg.policy_hidden, act_dim), 0.01),
-        "log_std": jnp.full((act_dim,), cfg.init_log_std, jnp.float32),
-        "value": _mlp_init(kv, (obs_dim, *cfg.value_hidden, 1), 1.0),
-    }
+def make_env(env_name: str, engine: str, episode_length: int, sim_threads: int = 1):
+    """Registered env `env_name` with time limit episode_length. engine 'train': backend 'native' where the env
+    takes a backend (brax / UR5; pure-JAX envs ignore it), 'record': backend 'mjx' there (BraxEnv)."""
+    kw = {"episode_length": int(episode_length)}
+    if "backend" in registry.info(env_name).options:
+        kw["backend"] = "native" if engine == "train" else "mjx"
+    env = registry.make(env_name, **kw)
+    if isinstance(env, NativeEnv) and int(sim_threads) != env.sim.nthread:
+        env.sim.nthread, env.sim._batches = int(sim_threads), {}  # batches keep no state between calls
+    return env
 
 
-OBS_CLIP = 10.0
+def make_policy_def(cfg: PPOConfig, env):
+    """mairl_jax.policy.Policy of `env` (binary action dimensions Bernoulli) with cfg's network."""
+    from mairl_jax.config import PolicyConfig
+    from mairl_jax.policy import Policy
+
+    return Policy.for_env(PolicyConfig(hidden=cfg.hidden, depth=cfg.depth, init_log_std=cfg.init_log_std,
+                                       binary_actions="env"), env)
 
 
-def normalize_obs(obs, mean, std):
-    import jax.numpy as jnp
+def fit_normalizer(env, key, cfg: PPOConfig):
+    """mairl_jax.normalizer of num_envs x explore_steps random-action transitions (the identity for one-hot envs)."""
+    from mairl_jax import normalizer
 
-    return jnp.clip((obs - mean) / std, -OBS_CLIP, OBS_CLIP)
+    tr = normalizer.exploration(env, key, cfg.num_envs, cfg.explore_steps)
+    return normalizer.fit(tr.obs, tr.act, tr.next_obs, enabled=not env.spec.discrete)
 
 
-def make_policy(params, deterministic: bool = False):
-    """brax-style policy factory, as experiments.train_expert.make_recorder calls it:
-    make_policy(params, deterministic)(obs [B, obs_dim], key) -> (action [B, act_dim] in [-1, 1], {}).
-    params: {'obs_mean', 'obs_std', 'policy', 'log_std'} (the observation normaliser is part of the policy)."""
-    import jax
-    import jax.numpy as jnp
-
-    def policy(obs, key):
-        mu = _mlp(params["policy"], normalize_obs(obs, params["obs_mean"], params["obs_std"]))
-        if deterministic:
-            return jnp.clip(mu, -1.0, 1.0), {}
-        a = mu + jnp.exp(params["log_std"]) * jax.random.normal(key, mu.shape)
-        return jnp.clip(a, -1.0, 1.0), {}
-
-    return policy
+def policy_factory(policy, norm):
+    """brax-style make_policy(params, deterministic)(obs [B, do], key) -> (action [B, da], {}) of a Policy with
+    normaliser `norm`, as experiments.train_expert.make_recorder calls it."""
+    def make_policy(params, deterministic: bool = False):
+        def act(obs, key):
+            obs_n = norm.obs(obs)
+            if deterministic:
+                return policy.mode(params, obs_n), {}
+            return policy.act(params, obs_n, policy.noise(key, obs.shape[:1]))[0], {}
+        return act
+    return make_policy
 
 
 class RunningMeanStd:
@@ -229,172 +212,68 @@ class RunningMeanStd:
         return np.sqrt(self.var + 1e-8)
 
 
-def _gaussian_logp(mu, log_std, a):
-    import jax.numpy as jnp
-
-    return jnp.sum(-0.5 * jnp.square((a - mu) / jnp.exp(log_std)) - log_std - 0.5 * np.log(2 * np.pi), -1)
-
-
-def build_fns(cfg: PPOConfig):
-    """(act, value, update) jitted. act(params, obs_mean, obs_std, obs_raw, key) -> (sample, logp, value,
-    obs_norm); value(params, obs_norm) -> V; update(params, opt_state, batch, key, lr) -> (params, opt_state,
-    metrics): num_epochs x num_minibatches Adam steps on the clipped PPO objective, in one lax.scan."""
-    import jax
-    import jax.numpy as jnp
-    import optax
-
-    from mairl_jax.baselines import ppo
-
-    tx = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.scale_by_adam(eps=1e-5))
-
-    @jax.jit
-    def act(params, obs_mean, obs_std, obs_raw, key):
-        x = normalize_obs(obs_raw, obs_mean, obs_std)
-        mu = _mlp(params["policy"], x)
-        a = mu + jnp.exp(params["log_std"]) * jax.random.normal(key, mu.shape)
-        return a, _gaussian_logp(mu, params["log_std"], a), _mlp(params["value"], x)[:, 0], x
-
-    @jax.jit
-    def value(params, obs_norm):
-        return _mlp(params["value"], obs_norm)[:, 0]
-
-    def loss_fn(params, b):
-        """mairl_jax.baselines.ppo's objective on this trainer's networks (closed-form Gaussian entropy)."""
-        logp = _gaussian_logp(_mlp(params["policy"], b["obs"]), params["log_std"], b["act"])
-        v = _mlp(params["value"], b["obs"])[:, 0]
-        entropy = jnp.sum(params["log_std"] + 0.5 * np.log(2 * np.pi * np.e))
-        loss, m = ppo.ppo_objective(logp, b["logp"], b["adv"], v, b["ret"], entropy, cfg.clip_eps, cfg.value_cost,
-                                    cfg.entropy_cost)
-        return loss, {"policy_loss" if k == "pg_loss" else k: x for k, x in m.items()}
-
-    grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
-
-    @jax.jit
-    def update(params, opt_state, batch, key, lr):
-        def minibatch(carry, b):  # one Adam step at the annealed learning rate lr
-            params, opt_state = carry
-            (_, aux), grads = grad_fn(params, b)
-            upd, opt_state = tx.update(grads, opt_state, params)
-            return (jax.tree_util.tree_map(lambda p, u: p - lr * u, params, upd), opt_state), aux
-
-        (params, opt_state), aux = ppo.minibatch_epochs(minibatch, (params, opt_state), batch, key, cfg.num_epochs,
-                                                        cfg.num_minibatches)
-        return params, opt_state, jax.tree_util.tree_map(jnp.mean, aux)
-
-    return act, value, update, tx
-
-
-def gae(rew, val, next_val, done, gamma, lam):
-    """[T, N] numpy arrays -> (advantages, returns) [T, N] in their dtype, by mairl_jax.baselines.ppo.gae.
-
-    next_val[t] = V(s_{t+1}) of the same episode (ignored where done[t]: truncation bootstraps are already
-    folded into rew, so every done stops the recursion and zeroes the bootstrap, as a termination does there).
-    """
+def deterministic_returns(env, policy, params, norm, episodes: int, seed: int) -> list[float]:
+    """Each of `episodes` envs' first episode with the deterministic policy (mairl_jax.evaluate): [episodes]."""
     import jax
 
-    from mairl_jax.baselines import ppo
+    from mairl_jax import evaluate
 
-    with jax.enable_x64(np.asarray(rew).dtype == np.float64):  # float64 inputs stay float64 (tests compare to 1e-10)
-        adv, ret = ppo.gae(rew, val, next_val, done, np.zeros_like(done), gamma, lam)
-        return np.asarray(adv), np.asarray(ret)
-
-
-def policy_params(params: dict, obs_rms: RunningMeanStd) -> dict:
-    """The pytree make_policy takes (numpy float32): normaliser + actor."""
-    import jax
-
-    return jax.tree_util.tree_map(lambda x: np.asarray(x, np.float32), dict(
-        obs_mean=obs_rms.mean, obs_std=obs_rms.std, policy=params["policy"], log_std=params["log_std"]))
-
-
-_POLICY_CACHE: dict = {}
-
-
-def _jitted_policy(deterministic: bool):
-    import jax
-
-    if deterministic not in _POLICY_CACHE:
-        _POLICY_CACHE[deterministic] = jax.jit(lambda p, o, k: make_policy(p, deterministic)(o, k)[0])
-    return _POLICY_CACHE[deterministic]
-
-
-def evaluate_native(env_name: str, pparams: dict, num_envs: int, episode_length: int, seed: int,
-                    deterministic: bool = True) -> list[float]:
-    """Each of num_envs envs' FIRST episode (to termination or the time limit) with the native simulator:
-    returns [num_envs]."""
-    import jax
-
-    sim = NativeVecEnv(env_name, num_envs, episode_length=episode_length, seed=seed)
-    pol = _jitted_policy(deterministic)
-    key = jax.random.PRNGKey(seed)
-    obs = sim._obs()
-    ret = np.zeros(num_envs)
-    alive = np.ones(num_envs, bool)
-    for _ in range(episode_length):
-        key, k = jax.random.split(key)
-        a = np.asarray(pol(pparams, obs, k))
-        obs, r, term, trunc, _ = sim.step(a)
-        ret += np.where(alive, r, 0.0)
-        alive &= ~(term | trunc)
-        if not alive.any():
-            break
-    return ret.tolist()
+    fn = jax.jit(lambda p, k: evaluate.episode_returns(env, evaluate.policy_act_fn(policy, p, norm, True), k,
+                                                       episodes))
+    return np.asarray(fn(params, jax.random.PRNGKey(seed)), np.float64).tolist()
 
 
 def train_ppo(env_name: str, cfg: PPOConfig, max_minutes: float | None, log=print, sim_threads: int = 1,
-              log_every_s: float = 5.0):
-    """PPO on NativeVecEnv. Returns (params, obs_rms, info). Stops at num_timesteps or, at the first update
-    boundary past max_minutes of wall clock, keeping the latest parameters."""
+              log_every_s: float = 5.0) -> dict:
+    """Ppo on the training engine of `env_name` (make_env). Stops at num_timesteps or, at the first update past
+    max_minutes of wall clock, keeping the latest parameters. Returns {policy, policy_params, value_params, norm,
+    info}."""
     import jax
     import jax.numpy as jnp
 
+    from mairl_jax.baselines.ppo import Ppo, PpoConfig
+
     t0 = time.perf_counter()
-    sim = NativeVecEnv(env_name, cfg.num_envs, episode_length=cfg.episode_length, seed=cfg.seed,
-                       nthread=sim_threads)
-    act_fn, value_fn, update_fn, tx = build_fns(cfg)
-    key = jax.random.PRNGKey(cfg.seed)
-    key, k_init = jax.random.split(key)
-    params = init_params(k_init, sim.obs_dim, sim.act_dim, cfg)
-    opt_state = tx.init(params)
-    obs_rms = RunningMeanStd((sim.obs_dim,))
-    ret_rms = RunningMeanStd(())
-    disc_ret = np.zeros(cfg.num_envs)
+    episode_length = cfg.episode_length or default_episode_length(env_name)
+    env = make_env(env_name, "train", episode_length, sim_threads)
+    policy = make_policy_def(cfg, env)
+    ppo = Ppo(PpoConfig(num_envs=cfg.num_envs, horizon=cfg.unroll_length, gamma=cfg.discounting,
+                        gae_lambda=cfg.gae_lambda, clip=cfg.clip_eps, epochs=cfg.num_epochs,
+                        minibatches=cfg.num_minibatches, lr=cfg.learning_rate, max_grad_norm=cfg.max_grad_norm,
+                        vf_coef=cfg.value_cost, ent_coef=cfg.entropy_cost, value_hidden=cfg.hidden,
+                        value_depth=cfg.depth), policy, env)
+    key_norm, key_init = jax.random.split(jax.random.PRNGKey(cfg.seed))
+    norm = fit_normalizer(env, key_norm, cfg)
+    state = ppo.init(key_init, norm)
+
+    @jax.jit
+    def iteration(state, reward_scale):
+        state, rollout = ppo.collect(state)
+        state, m = ppo.update(state, rollout, rollout.reward / reward_scale)
+        return state, m, (rollout.reward, jnp.maximum(rollout.term, rollout.trunc))
+
     T, N = cfg.unroll_length, cfg.num_envs
+    ret_rms = RunningMeanStd(())
+    disc_ret, ep_ret, ep_len = np.zeros(N), np.zeros(N), np.zeros(N, np.int64)
+    steps = N * cfg.explore_steps  # the normaliser's random-action steps count as env steps
     budget_s = None if max_minutes is None else 60.0 * max_minutes
-
-    # Warm up the observation normaliser with one unroll of uniform random actions (counted as env steps).
-    obs = sim._obs()
-    warm = [obs]
-    rng = np.random.default_rng(cfg.seed)
-    for _ in range(T):
-        obs, *_ = sim.step(rng.uniform(-1, 1, (N, sim.act_dim)))
-        warm.append(obs)
-    obs_rms.update(np.concatenate(warm))
-    sim.reset_all()
-    obs = sim._obs()
-    steps = T * N
-
-    ep_ret = np.zeros(N)
-    ep_len = np.zeros(N, np.int64)
-    finished = []  # (step, return, length) of completed training episodes (stochastic policy)
-    curve = []
-    t_sim = t_policy = t_update = 0.0
-    t_last_log = t_last_eval = time.perf_counter()
-    stopped_early, iteration, metrics = False, 0, {}
+    finished, curve = [], []  # (step, return, length) of completed training episodes (stochastic policy)
+    t_iter = 0.0
     compile_s = None
+    t_last_log = t_last_eval = time.perf_counter()
+    stopped_early, it, metrics = False, 0, {}
 
     def do_eval(tag):
         t = time.perf_counter()
-        rets = evaluate_native(env_name, policy_params(params, obs_rms), cfg.eval_envs, cfg.episode_length,
-                               seed=10_000 + iteration)
+        rets = deterministic_returns(env, policy, state.policy_params, norm, cfg.eval_envs, seed=10_000 + it)
         recent = [r for _, r, _ in finished[-2 * N:]]
         row = dict(step=int(steps), wall_s=round(time.perf_counter() - t0, 1),
                    eval_return=float(np.mean(rets)), eval_return_std=float(np.std(rets)),
                    train_return=float(np.mean(recent)) if recent else None,
                    sps=round(steps / max(time.perf_counter() - t0, 1e-9)), eval_s=round(time.perf_counter() - t, 2))
         curve.append(row)
-        log(f"  [{tag}] step {steps:>11,d}  det. native return {row['eval_return']:9.1f} +- "
-            f"{row['eval_return_std']:6.1f} ({cfg.eval_envs} eps)  wall {row['wall_s']:7.1f}s")
+        log(f"  [{tag}] step {steps:>11,d}  det. return {row['eval_return']:9.1f} +- {row['eval_return_std']:6.1f} "
+            f"({cfg.eval_envs} eps)  wall {row['wall_s']:7.1f}s")
 
     while steps < cfg.num_timesteps:
         elapsed = time.perf_counter() - t0
@@ -402,66 +281,29 @@ def train_ppo(env_name: str, cfg: PPOConfig, max_minutes: float | None, log=prin
             stopped_early = True
             log(f"  wall-clock budget of {max_minutes} min spent: stopped at {steps:,d} steps")
             break
-        frac = steps / cfg.num_timesteps
-        if budget_s is not None:
-            frac = max(frac, elapsed / budget_s)
-        lr = cfg.learning_rate * (max(1.0 - frac, 0.0) if cfg.anneal_lr else 1.0)
-
-        mean32, std32 = obs_rms.mean.astype(np.float32), obs_rms.std.astype(np.float32)
-        b_obs = np.zeros((T, N, sim.obs_dim), np.float32)
-        b_raw = np.zeros((T, N, sim.obs_dim), np.float32)
-        b_act = np.zeros((T, N, sim.act_dim), np.float32)
-        b_logp, b_val, b_rew, b_done = (np.zeros((T, N), np.float32) for _ in range(4))
-        b_next_val = np.zeros((T, N), np.float32)
-        for t in range(T):
-            ta = time.perf_counter()
-            key, k = jax.random.split(key)
-            a, logp, v, x = jax.device_get(act_fn(params, mean32, std32, obs, k))
-            tb = time.perf_counter()
-            obs_next, r, term, trunc, true_next = sim.step(np.clip(a, -1.0, 1.0))
-            tc = time.perf_counter()
-            t_policy += tb - ta
-            t_sim += tc - tb
-            b_obs[t], b_raw[t], b_act[t], b_logp[t], b_val[t] = x, obs, a, logp, v
-            done = term | trunc
-            ep_ret += r
-            ep_len += 1
-            disc_ret = disc_ret * cfg.discounting + r
-            ret_rms.update(disc_ret)
-            r_scaled = r / ret_rms.std if cfg.normalize_rewards else r
-            if trunc.any():  # time limit: bootstrap with V(true s_{t+1})
-                ids = np.flatnonzero(trunc)
-                xn = np.clip((true_next[ids] - mean32) / std32, -OBS_CLIP, OBS_CLIP)
-                r_scaled = r_scaled.copy()
-                r_scaled[ids] += cfg.discounting * np.asarray(value_fn(params, xn))
-            b_rew[t], b_done[t] = r_scaled, done
-            for i in np.flatnonzero(done):
-                finished.append((steps + (t + 1) * N, float(ep_ret[i]), int(ep_len[i])))
-            ep_ret[done], ep_len[done], disc_ret[done] = 0.0, 0, 0.0
-            obs = obs_next
-        steps += T * N
-        last_val = np.asarray(value_fn(params, np.clip((obs - mean32) / std32, -OBS_CLIP, OBS_CLIP)))
-        b_next_val[:-1], b_next_val[-1] = b_val[1:], last_val
-        adv, ret = gae(b_rew, b_val, b_next_val, b_done, cfg.discounting, cfg.gae_lambda)
-        batch = dict(obs=b_obs.reshape(T * N, -1), act=b_act.reshape(T * N, -1), logp=b_logp.reshape(-1),
-                     adv=adv.reshape(-1), ret=ret.reshape(-1))
+        scale = float(ret_rms.std) if cfg.normalize_rewards else 1.0
         ta = time.perf_counter()
-        key, k = jax.random.split(key)
-        params, opt_state, metrics = update_fn(params, opt_state, batch, k, jnp.float32(lr))
-        metrics = {k_: float(v_) for k_, v_ in jax.device_get(metrics).items()}
-        dt_update = time.perf_counter() - ta
+        state, m, (rew, done) = iteration(state, jnp.float32(scale))
+        rew, done, metrics = jax.device_get((rew, done, m))
+        metrics = {k: float(v) for k, v in metrics.items()}
         if compile_s is None:
-            compile_s = dt_update
+            compile_s = time.perf_counter() - ta
         else:
-            t_update += dt_update
-        obs_rms.update(b_raw)  # the normaliser follows the data (after the update, which used the old stats)
-        iteration += 1
+            t_iter += time.perf_counter() - ta
+        for t in range(T):  # the running return statistics and the finished training episodes, on the host
+            disc_ret = disc_ret * cfg.discounting + rew[t]
+            ret_rms.update(disc_ret)
+            ep_ret += rew[t]
+            ep_len += 1
+            ended = done[t] > 0
+            for i in np.flatnonzero(ended):
+                finished.append((steps + (t + 1) * N, float(ep_ret[i]), int(ep_len[i])))
+            disc_ret[ended], ep_ret[ended], ep_len[ended] = 0.0, 0.0, 0
+        steps += T * N
+        it += 1
 
         now = time.perf_counter()
-        if iteration == 1:
-            do_eval("eval")
-            t_last_eval = time.perf_counter()
-        elif now - t_last_eval > cfg.eval_every_s:
+        if it == 1 or now - t_last_eval > cfg.eval_every_s:
             do_eval("eval")
             t_last_eval = time.perf_counter()
         if now - t_last_log > log_every_s:
@@ -474,38 +316,110 @@ def train_ppo(env_name: str, cfg: PPOConfig, max_minutes: float | None, log=prin
             recent = [r for _, r, _ in finished[-2 * N:]]
             log(f"  step {steps:>11,d}  {sps:7,.0f} steps/s  train ep return "
                 f"{(np.mean(recent) if recent else float('nan')):8.1f} ({len(finished)} eps)  "
-                f"kl {metrics['approx_kl']:.4f}  std {np.exp(np.asarray(params['log_std'])).mean():.3f}  "
-                f"lr {lr:.1e}  wall {elapsed:6.0f}s  ETA {max(eta, 0):5.0f}s", )
+                f"kl {metrics['ppo_approx_kl']:.4f}  wall {elapsed:6.0f}s  ETA {max(eta, 0):5.0f}s")
     do_eval("final")
-    train_wall_s = time.perf_counter() - t0
-    info = dict(train_wall_s=train_wall_s, trained_steps=int(steps), stopped_early=stopped_early,
-                iterations=iteration, eval_curve=curve,
-                train_episodes=[dict(step=s, ret=round(r, 2), len=l) for s, r, l in finished][-200:],
-                timing_s=dict(sim=round(t_sim, 1), policy=round(t_policy, 1), update=round(t_update, 1),
-                              first_update_incl_compile=round(compile_s or 0.0, 1)),
-                native_env_steps_per_s_sim_only=round(steps / max(t_sim, 1e-9)),
+    info = dict(train_wall_s=time.perf_counter() - t0, trained_steps=int(steps), stopped_early=stopped_early,
+                iterations=it, episode_length=int(episode_length), eval_curve=curve,
+                train_episodes=[dict(step=s, ret=round(r, 2), len=n) for s, r, n in finished][-200:],
+                timing_s=dict(iterations=round(t_iter, 1), first_iteration_incl_compile=round(compile_s or 0.0, 1)),
                 last_update_metrics=metrics)
-    return params, obs_rms, info
+    return dict(policy=policy, policy_params=state.policy_params, value_params=state.value_params, norm=norm,
+                info=info)
 
 
-def save_params(path: str, env_name: str, params: dict, obs_rms: RunningMeanStd, cfg: PPOConfig) -> None:
+def _numpy(tree):
     import jax
 
+    return jax.tree_util.tree_map(np.asarray, tree)
+
+
+def save_params(path: str, env_name: str, trained: dict, cfg: PPOConfig) -> None:
+    """Pickle: format, env, config, policy_config, policy_params, value_params, norm (the Normalizer's fields)
+    and train_info (numpy arrays only); load_params / restore read it back."""
     blob = dict(format=PARAMS_FORMAT, env=env_name, config=dataclasses.asdict(cfg),
-                policy_params=policy_params(params, obs_rms),
-                value=jax.tree_util.tree_map(np.asarray, params["value"]),
-                obs_rms=dict(mean=obs_rms.mean, var=obs_rms.var, count=obs_rms.count))
+                policy_config=dataclasses.asdict(trained["policy"].cfg),
+                policy_params=_numpy(trained["policy_params"]), value_params=_numpy(trained["value_params"]),
+                norm={f.name: np.asarray(getattr(trained["norm"], f.name))
+                      for f in dataclasses.fields(trained["norm"])},
+                train_info={k: trained["info"][k] for k in ("train_wall_s", "trained_steps", "stopped_early",
+                                                            "eval_curve")})
     with open(path, "wb") as f:
         pickle.dump(blob, f)
 
 
 def load_params(path: str) -> dict:
-    """The blob save_params wrote; blob['policy_params'] goes to make_policy."""
+    """The blob save_params wrote (restore makes the policy of it)."""
     with open(path, "rb") as f:
         blob = pickle.load(f)
     if blob.get("format") != PARAMS_FORMAT:
         raise ValueError(f"{path}: not a {PARAMS_FORMAT} params file (format {blob.get('format')!r})")
     return blob
+
+
+def restore(blob: dict, env) -> tuple:
+    """(Policy, policy params, Normalizer) of a load_params blob, for `env`."""
+    import jax
+    import jax.numpy as jnp
+
+    from mairl_jax.config import PolicyConfig
+    from mairl_jax.normalizer import Normalizer
+    from mairl_jax.policy import Policy
+
+    policy = Policy.for_env(PolicyConfig(**blob["policy_config"]), env)
+    norm = Normalizer(**{k: jnp.asarray(v) for k, v in blob["norm"].items()})
+    return policy, jax.tree_util.tree_map(jnp.asarray, blob["policy_params"]), norm
+
+
+# ==================================================================================================
+# Recording a pure-JAX env (brax envs use experiments.train_expert.record_demos on MJX)
+# ==================================================================================================
+def _first_episodes(rec) -> list:
+    """Per-step records [T, E, ...] -> each env's FIRST episode (obs [L+1], act [L], rew [L], terminated)."""
+    import jax
+
+    rec = jax.device_get(rec)
+    steps, episodes = rec["done"].shape
+    eps = []
+    for e in range(episodes):
+        done = np.nonzero(rec["done"][:, e] > 0)[0]
+        length = int(done[0]) + 1 if done.size else steps
+        obs = np.concatenate([rec["obs"][:length, e], rec["next_obs"][length - 1:length, e]], 0)
+        eps.append((obs.astype(np.float32), rec["act"][:length, e].astype(np.float32),
+                    rec["rew"][:length, e].astype(np.float32), bool(rec["term"][length - 1, e] > 0)))
+    return eps
+
+
+def record_jax_env(env_name: str, env, policy, params, norm, episodes: int, args) -> dict:
+    """`episodes` deterministic-policy and random episodes through `env` itself, the demo npz (args.out or
+    OUT_DIR/<env>.npz); the dict experiments.train_expert.write_meta takes (no html: not a brax env)."""
+    import jax
+
+    from mairl_jax import data, evaluate
+
+    t_rec = time.perf_counter()
+    steps = env.spec.episode_length
+
+    def rollout(act_fn, key):
+        key_reset, key_act = jax.random.split(key)
+        state0 = jax.vmap(env.reset)(jax.random.split(key_reset, episodes))
+
+        def body(state, key_t):
+            action = act_fn(state.obs, key_t)
+            nstate, out = jax.vmap(env.step)(state, action)
+            return nstate, dict(obs=state.obs, act=action, rew=out.reward, next_obs=out.next_obs, term=out.term,
+                                done=jax.numpy.maximum(out.term, out.trunc))
+
+        return jax.lax.scan(body, state0, jax.random.split(key_act, steps))[1]
+
+    key_expert, key_random = jax.random.split(jax.random.PRNGKey(args.seed))
+    expert_fn = evaluate.policy_act_fn(policy, params, norm, True)
+    expert_eps = _first_episodes(jax.jit(lambda k: rollout(expert_fn, k))(key_expert))
+    random_eps = _first_episodes(jax.jit(lambda k: rollout(evaluate.random_act_fn(env.spec), k))(key_random))
+    npz_path = args.out if args.out else os.path.join(args.out_dir, f"{env_name}.npz")
+    os.makedirs(os.path.dirname(os.path.abspath(npz_path)), exist_ok=True)
+    data.save(npz_path, data.from_episodes(env_name, expert_eps))
+    return dict(expert_eps=expert_eps, random_eps=random_eps, npz_path=npz_path,
+                backend=getattr(env, "backend", "jax"), html_path=None, record_wall_s=time.perf_counter() - t_rec)
 
 
 # ==================================================================================================
@@ -515,22 +429,28 @@ def one_step_check(env_name: str, episodes, chunk: int = 1000) -> dict:
     """For every recorded transition (s_t, a_t, s_{t+1}) of the MJX recording, set the native simulator to
     s_t (x/y position are not observed; the dynamics are translation invariant, so they are set to 0), apply
     a_t and compare with the recorded s_{t+1}. No chaotic error growth here: this is the per-step model
-    mismatch (float32 MJX vs float64 MuJoCo C, plus solver warmstart, which the obs does not carry). Envs not
-    in OBS_QPOS_SKIP: {'skipped': reason}."""
-    if env_name not in OBS_QPOS_SKIP:
-        return dict(skipped=f"the {env_name} observation does not determine the simulator state")
-    skip = OBS_QPOS_SKIP[env_name]
+    mismatch (float32 MJX vs float64 MuJoCo C, plus solver warmstart, which the obs does not carry). Only for
+    observations laid out as concat(qpos[k:], qvel) (k = nq + nv - obs_dim), checked by rebuilding the first
+    chunk's observations from the state set; otherwise {'skipped': reason}."""
     obs = np.concatenate([o[:-1] for o, _, _, _ in episodes])
     nxt = np.concatenate([o[1:] for o, _, _, _ in episodes])
     act = np.concatenate([a for _, a, _, _ in episodes])
     n = min(chunk, obs.shape[0])
     sim = NativeVecEnv(env_name, n, episode_length=10 ** 9)
-    nq = sim.model.nq
+    nq, nv = sim.model.nq, sim.model.nv
+    skip = nq + nv - obs.shape[1]
+    if not 0 <= skip <= nq:
+        return dict(skipped=f"the {env_name} observation is not qpos[k:] + qvel ({obs.shape[1]} vs nq {nq}, nv {nv})")
     errs = []
     for i in range(0, obs.shape[0] - n + 1, n):
         o = obs[i:i + n].astype(np.float64)
         qpos = np.concatenate([np.zeros((n, skip)), o[:, :nq - skip]], 1)
         sim.set_state(np.arange(n), qpos, o[:, nq - skip:])
+        if i == 0:
+            rebuilt = float(np.abs(sim._obs() - o).max())
+            if rebuilt > 1e-5 * max(1.0, float(np.abs(o).max())):
+                return dict(skipped=f"the {env_name} observation does not determine the simulator state (rebuilt "
+                                    f"from qpos[{skip}:] + qvel it differs by {rebuilt:.2e})")
         pred, _, _ = sim.physics_step(act[i:i + n])
         errs.append(np.abs(pred - nxt[i:i + n]))
     e = np.concatenate(errs)
@@ -559,8 +479,8 @@ def sim_match(env_name: str, steps: int = 30, num_envs: int = 4, seed: int = 0,
 # ==================================================================================================
 # Driver
 # ==================================================================================================
-def ppo_config(env_name: str, args) -> PPOConfig:
-    cfg = dataclasses.replace(PPO_CONFIGS[env_name])
+def ppo_config(args) -> PPOConfig:
+    cfg = PPOConfig()
     if args.tiny:
         cfg = dataclasses.replace(cfg, **TINY_OVERRIDES)
     if args.num_timesteps is not None:
@@ -573,53 +493,56 @@ def ppo_config(env_name: str, args) -> PPOConfig:
 
 
 def run_one(env_name: str, args, log=print) -> dict:
-    import jax
-    import jax.numpy as jnp
+    import mujoco
 
-    from envs.brax_envs import BraxEnv
     from experiments.train_expert import record_demos, write_meta
 
     t_start = time.perf_counter()
     os.makedirs(args.out_dir, exist_ok=True)
-    cfg = ppo_config(env_name, args)
-    episode_length = args.episode_length or (TINY_EPISODE_LENGTH if args.tiny else 1000)
+    cfg = ppo_config(args)
+    own_length = default_episode_length(env_name)
+    if args.tiny and cfg.episode_length is None:
+        cfg = dataclasses.replace(cfg, episode_length=min(own_length, TINY_TRAIN_EPISODE_LENGTH))
+    episode_length = args.episode_length or (min(own_length, TINY_EPISODE_LENGTH) if args.tiny else own_length)
     episodes = args.episodes if args.episodes is not None else (TINY_EPISODES if args.tiny else 50)
     params_path = os.path.join(args.out_dir, f"{env_name}_cpu_ppo_params.pkl")
+    train_env = make_env(env_name, "train", episode_length, args.sim_threads)
+    native = isinstance(train_env, NativeEnv)
 
     if args.params:
         blob = load_params(args.params)
         if blob["env"] != env_name:
             raise SystemExit(f"{args.params}: params of env {blob['env']!r}, not {env_name!r}")
-        pparams = blob["policy_params"]
-        cfg = PPOConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in blob["config"].items()})
+        cfg = PPOConfig(**blob["config"])
+        policy, params, norm = restore(blob, train_env)
         info = blob.get("train_info") or dict(train_wall_s=0.0, trained_steps=None, stopped_early=None,
                                               eval_curve=[])
         params_path = os.path.abspath(args.params)
         log(f"[{env_name}] recording with {args.params} (no training)")
     else:
-        log(f"[{env_name}] native MuJoCo {__import__('mujoco').__version__} on CPU; PPO "
-            f"{json.dumps(dataclasses.asdict(cfg))}")
-        params, obs_rms, info = train_ppo(env_name, cfg, args.max_minutes, log=log, sim_threads=args.sim_threads)
-        pparams = policy_params(params, obs_rms)
-        save_params(params_path, env_name, params, obs_rms, cfg)
-        with open(params_path, "rb") as f:  # keep the training summary with the params (re-record: --params)
-            blob = pickle.load(f)
-        blob["train_info"] = {k: info[k] for k in ("train_wall_s", "trained_steps", "stopped_early", "eval_curve")}
-        with open(params_path, "wb") as f:
-            pickle.dump(blob, f)
+        engine = f"native MuJoCo {mujoco.__version__}" if native else f"{type(train_env).__name__} (JAX)"
+        log(f"[{env_name}] {engine} on CPU; PPO {json.dumps(dataclasses.asdict(cfg))}")
+        trained = train_ppo(env_name, cfg, args.max_minutes, log=log, sim_threads=args.sim_threads)
+        save_params(params_path, env_name, trained, cfg)
+        policy, params, norm, info = (trained[k] for k in ("policy", "policy_params", "norm", "info"))
 
-    # Native deterministic return over the same number of episodes and episode length as the recording.
+    # Deterministic return on the training engine over the same episode count and length as the recording.
     t_nat = time.perf_counter()
-    native_rets = evaluate_native(env_name, pparams, episodes, episode_length, seed=args.seed + 1)
+    native_rets = deterministic_returns(train_env, policy, params, norm, episodes, seed=args.seed + 1)
     native_eval_s = time.perf_counter() - t_nat
-    log(f"[{env_name}] native deterministic return {np.mean(native_rets):.1f} +- {np.std(native_rets):.1f} "
-        f"({episodes} eps x {episode_length} steps, {native_eval_s:.1f}s)")
+    log(f"[{env_name}] deterministic return on the training engine {np.mean(native_rets):.1f} +- "
+        f"{np.std(native_rets):.1f} ({episodes} eps x {episode_length} steps, {native_eval_s:.1f}s)")
 
-    # Record through OUR BraxEnv on MJX with the recorder of experiments.train_expert.
-    rec_env = BraxEnv(env_name, backend="mjx", episode_length=episode_length)
-    jparams = jax.tree_util.tree_map(jnp.asarray, pparams)
-    rec = record_demos(env_name, rec_env, make_policy, jparams, episodes, args)
-    check = one_step_check(env_name, rec["expert_eps"])
+    # brax / UR5 envs: record through OUR BraxEnv on MJX with the recorder of experiments.train_expert.
+    rec_env = make_env(env_name, "record", episode_length)
+    if hasattr(rec_env, "brax_env"):
+        rec = record_demos(env_name, rec_env, policy_factory(policy, norm), params, episodes, args)
+    else:
+        rec = record_jax_env(env_name, rec_env, policy, params, norm, episodes, args)
+    if native and hasattr(rec_env, "brax_env"):
+        check = one_step_check(env_name, rec["expert_eps"])
+    else:
+        check = dict(skipped=f"{env_name} trains and records on the same engine")
     if "skipped" in check:
         log(f"[{env_name}] one-step native vs MJX check skipped: {check['skipped']}")
     else:
@@ -627,27 +550,29 @@ def run_one(env_name: str, args, log=print) -> dict:
             f"max abs {check['max_abs']:.2e}, mean abs {check['mean_abs']:.2e} (|obs| <= {check['obs_abs_max']:.1f})")
 
     nat = np.asarray(native_rets)
+    train_simulator = (f"native MuJoCo {mujoco.__version__} (C engine, mujoco.batch.Batch, float64) on the brax "
+                       "env's own MjModel (System.mj_model + System.opt)") if native else \
+        f"{type(train_env).__name__} (JAX, the env itself)"
     extra = dict(
         params_file=os.path.abspath(params_path),
         params_format=PARAMS_FORMAT,
         ppo=dict(dataclasses.asdict(cfg), trained_steps=info["trained_steps"],
                  stopped_early=info["stopped_early"], max_train_minutes=args.max_minutes,
-                 algorithm="PPO (this script: JAX update, Gaussian policy with clipped actions, obs/reward "
-                           "normalisation, GAE, truncation bootstrap)"),
+                 algorithm="PPO (mairl_jax.baselines.ppo.Ppo with mairl_jax.policy.Policy and mairl_jax.normalizer; "
+                           "reward scaled by the running std of the discounted return)"),
         eval_curve=info["eval_curve"],
         wall_s=dict(ppo=round(info["train_wall_s"], 1), native_eval=round(native_eval_s, 1),
                     record=round(rec["record_wall_s"], 1), total=round(time.perf_counter() - t_start, 1)),
         # Specific to this script: where and how the expert was trained.
         trained_on="cpu",
         trainer="experiments.train_expert_cpu",
-        train_simulator=f"native MuJoCo {__import__('mujoco').__version__} (C engine, mujoco.batch.Batch, float64)"
-                        f" on the brax env's own MjModel (System.mj_model + System.opt)",
-        record_simulator="MJX via envs.brax_envs.BraxEnv (float32)",
+        train_simulator=train_simulator,
+        record_simulator="MJX via envs.brax_envs.BraxEnv (float32)" if hasattr(rec_env, "brax_env") else
+        train_simulator,
         native_expert_return=dict(mean=float(nat.mean()), std=float(nat.std()), min=float(nat.min()),
                                   max=float(nat.max()), episodes=int(nat.size)),
         sim_check_one_step=check,
         train_timing_s=info.get("timing_s"),
-        native_env_steps_per_s_sim_only=info.get("native_env_steps_per_s_sim_only"),
         cpu_count=os.cpu_count(),
     )
     return write_meta(env_name, episodes, episode_length, args, rec, extra, log)
@@ -655,15 +580,17 @@ def run_one(env_name: str, args, log=print) -> dict:
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--env", nargs="+", default=["halfcheetah"], choices=sorted(PPO_CONFIGS))
+    p.add_argument("--env", nargs="+", default=["halfcheetah"], help="registered envs (--list-envs)")
+    p.add_argument("--list-envs", action="store_true", help="print the envs --env takes and exit")
     p.add_argument("--max-minutes", type=float, default=30.0,
                    help="wall-clock guard on PPO (compile included): stop at the next update past it; <= 0: none")
-    p.add_argument("--num-timesteps", type=int, default=None, help="PPO env steps (default per env, see PPO_CONFIGS)")
-    p.add_argument("--num-envs", type=int, default=None, help="parallel native envs (default 64)")
-    p.add_argument("--train-seed", type=int, default=None, help="PPO seed (default per env)")
+    p.add_argument("--num-timesteps", type=int, default=None, help="PPO env steps (default 20M)")
+    p.add_argument("--num-envs", type=int, default=None, help="parallel envs (default 64)")
+    p.add_argument("--train-seed", type=int, default=None, help="PPO seed (default 0)")
     p.add_argument("--sim-threads", type=int, default=1, help="threads of the native mujoco.batch.Batch")
     p.add_argument("--episodes", type=int, default=None, help="demonstration episodes (default 50; tiny 2)")
-    p.add_argument("--episode-length", type=int, default=None, help="steps per demo episode (default 1000; tiny 20)")
+    p.add_argument("--episode-length", type=int, default=None,
+                   help="steps per demo episode (default the env's time limit; tiny at most 20)")
     p.add_argument("--out-dir", default=os.path.join("experiments", "experts"))
     p.add_argument("--out", default=None, help="demo .npz path (single --env only; default OUT_DIR/<env>.npz)")
     p.add_argument("--params", default=None, help="record with this params file instead of training")
@@ -675,6 +602,11 @@ def parse_args(argv=None):
                         "with JAX_ENABLE_X64=1)")
     p.add_argument("--check-iterations", type=int, default=None, help="with --check-sim: solver iterations")
     args = p.parse_args(argv)
+    if args.list_envs:
+        return args
+    unknown = [e for e in args.env if e not in registry.names()]
+    if unknown:
+        p.error(f"unknown env {', '.join(unknown)}; known: {', '.join(registry.names())}")
     if (args.out or args.params) and len(args.env) > 1:
         p.error("--out / --params need a single --env")
     if args.max_minutes is not None and args.max_minutes <= 0:
@@ -684,6 +616,9 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    if args.list_envs:
+        print("\n".join(registry.names()))
+        return 0
     warnings.filterwarnings("ignore", message=".*not actively being maintained.*")
     if args.check_sim is not None:
         for name in args.env:

@@ -1,4 +1,4 @@
-"""experiments/train_expert_cpu.py: the native MuJoCo simulator against the brax MJX env, PPO pieces, --tiny.
+"""experiments/train_expert_cpu.py: the native MuJoCo simulator against the brax MJX env, PPO pieces, any env, --tiny.
 
 The native-vs-MJX comparison runs MJX in float64 (JAX_ENABLE_X64=1, in a subprocess so that this pytest process
 keeps float32): from the same (qpos, qvel) with the same actions the two engines then agree to float rounding
@@ -88,11 +88,17 @@ def test_native_env_semantics():
 
 
 def test_gae_matches_reference():
+    """The PPO's GAE (mairl_jax.baselines.ppo.gae) against the explicit sum, terminations stopping it."""
+    import jax
+
+    from mairl_jax.baselines import ppo
+
     rng = np.random.default_rng(0)
     T, N, g, lam = 7, 3, 0.9, 0.8
     rew, val, nval = (rng.standard_normal((T, N)) for _ in range(3))
     done = (rng.uniform(size=(T, N)) < 0.3).astype(float)
-    adv, ret = tec.gae(rew, val, nval, done, g, lam)
+    with jax.enable_x64(True):  # float64 throughout: compared to 1e-10
+        adv, ret = (np.asarray(x) for x in ppo.gae(rew, val, nval, done, np.zeros_like(done), g, lam))
     ref = np.zeros((T, N))
     for n in range(N):
         for t in range(T):
@@ -114,6 +120,35 @@ def test_running_mean_std():
         rms.update(chunk)
     np.testing.assert_allclose(rms.mean, x.mean(0), rtol=1e-5)
     np.testing.assert_allclose(rms.var, x.var(0), rtol=1e-3)
+
+
+def test_every_registered_env_is_taken_with_the_same_defaults():
+    from envs import registry
+
+    for name in registry.names():
+        assert tec.parse_args(["--env", name]).env == [name]
+    with pytest.raises(SystemExit):
+        tec.parse_args(["--env", "no-such-env"])
+    configs = {name: tec.ppo_config(tec.parse_args(["--env", name])) for name in ("ant", "gridworld", "ur5_grasp")}
+    assert len(set(configs.values())) == 1  # nothing keyed by the env's name
+    # Pure-JAX envs train and record on themselves; envs that take a backend train natively, record on MJX.
+    assert type(tec.make_env("gridworld", "train", 20)).__name__ == "GridWorld"
+    assert type(tec.make_env("pointmass", "train", 20)).__name__ == "PointMass"
+    assert isinstance(tec.make_env("halfcheetah", "train", 20), tec.NativeEnv)
+
+
+@SLOW  # ~60 s: PPO, evaluation and recording compiled for a pure-JAX env (one-hot actions)
+def test_tiny_end_to_end_on_gridworld(tmp_path):
+    from mairl_jax import data
+
+    assert tec.main(["--env", "gridworld", "--tiny", "--out-dir", str(tmp_path)]) == 0
+    demos = data.load(tmp_path / "gridworld.npz", obs_dim=25, act_dim=5, env="gridworld", discrete=True)
+    assert demos.num_episodes == 2 and demos.ep_len.tolist() == [20, 20]
+    meta = json.loads((tmp_path / "gridworld_meta.json").read_text())
+    assert meta["env"] == "gridworld" and "skipped" in meta["sim_check_one_step"] and meta["html_file"] is None
+    np.testing.assert_allclose(meta["expert_return"]["mean"], demos.returns().mean(), rtol=1e-5, atol=1e-4)
+    blob = tec.load_params(meta["params_file"])
+    assert blob["env"] == "gridworld" and blob["policy_config"]["hidden"] == tec.PPOConfig().hidden
 
 
 @SLOW  # 66 s of the CI budget: the whole expert script (PPO, MJX recording, meta); its pieces are tested above
@@ -141,5 +176,5 @@ def test_tiny_end_to_end(tmp_path):
     check = meta["sim_check_one_step"]
     assert check["transitions"] == 40 and check["max_abs"] < TOL_ONE_STEP_F32, check
     blob = tec.load_params(meta["params_file"])
-    assert blob["env"] == "halfcheetah" and blob["policy_params"]["obs_mean"].shape == (17,)
-    assert np.all(blob["policy_params"]["obs_std"] > 0)
+    assert blob["env"] == "halfcheetah" and blob["norm"]["obs_mean"].shape == (17,)
+    assert np.all(blob["norm"]["obs_std"] > 0)
