@@ -39,7 +39,7 @@ CASES = {
     "pointmass-mairl": ["--env", "pointmass", "--preset", "tiny", "--algo", "mairl", "--reward-input", "s,a",
                         "--train.iterations", "8", "--demo-episodes", "8"],
     "pointmass-bc": ["--env", "pointmass", "--preset", "tiny", "--algo", "bc", "--train.iterations", "8",
-                     "--demo-episodes", "8"],
+                     "--train.iters-per-chunk", "2", "--demo-episodes", "8"],
 }
 COMMON = ["--seed", "0", "--train.checkpoint-every", "1"]
 MOMENTS = ("random", "save", "finalize")
