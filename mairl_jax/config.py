@@ -62,6 +62,13 @@ class PolicyConfig:
     """MAIRL / MGAIL (model / imagined gradients): lambda of a behavioural-cloning term in the policy loss,
     -J + lambda * T * NLL(expert actions | expert states) on bc_batch expert transitions per update, so lambda
     weighs an expert action's log-likelihood like one step's reward (0 = off, the paper's pure MAIRL)."""
+    imagined_updates: int = 0
+    """MAIRL / MGAIL (model mode): extra pathwise updates per iteration on imagined segments, each unrolled
+    train.imagined_horizon steps inside F from imagined_batch start states drawn from the replay buffer, with
+    fresh noise: no simulator steps, so the update-to-data ratio rises without waiting on the env (MBPO /
+    Dreamer-style; 0 = off, the paper)."""
+    imagined_batch: int = 512
+    """Start states per imagined update (policy.imagined_updates)."""
     expert_term_weight: float = 0.0
     """MAIRL: weight w of the generator's side of AIRL's game on EXPERT transitions,
     -J + w * T * mean softplus(f - log pi(a_E | s_E)) on bc_batch expert transitions per update (= -log(1 - D_E),

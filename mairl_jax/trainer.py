@@ -278,6 +278,39 @@ class Mairl:
             return state, {**m_pol, **m_apply}
 
         state, m = jax.lax.scan(one, state, (shares, bc_keys))
+        m = jax.tree.map(jnp.mean, m)
+        if pc.imagined_updates > 0:
+            state, m_img = self.update_policy_imagined(state)
+            m = {**m, **m_img}
+        return state, m
+
+    def imagined_segment(self, state: TrainState, key: jax.Array) -> Rollout:
+        """A Rollout [H, B] whose only real content is B start states from the buffer (obs[0]) and fresh noise:
+        with PathwiseSpec(imagined=True, truncation=H) model_objective unrolls it inside F from those states."""
+        h, b = self.cfg.train.imagined_horizon, self.cfg.policy.imagined_batch
+        k_start, k_eps = jax.random.split(key)
+        start = rb.sample(state.buffer, k_start, b)
+        tile = lambda x: jnp.broadcast_to(x, (h, *x.shape))
+        zeros = jnp.zeros((h, b))
+        return Rollout(obs=tile(start.obs), act=tile(start.act), eps=self.policy.noise(k_eps, (h, b)), logp=zeros,
+                       next_obs=tile(start.next_obs), reward=zeros, term=zeros, trunc=zeros)
+
+    def update_policy_imagined(self, state: TrainState):
+        """policy.imagined_updates pathwise updates on imagined segments from buffer states (no env steps).
+        Returns (state, {imagined_r_hat, imagined_grad_norm})."""
+        t = self.cfg.train
+        spec = dataclasses.replace(self.pathwise, imagined=True, truncation=t.imagined_horizon)
+        carry0 = self.dynamics.initial_carry((self.cfg.policy.imagined_batch,))
+
+        def one(state, k):
+            seg = self.imagined_segment(state, k)
+            loss_fn = lambda p: -model_objective(self.replay_fns(state, p), seg, state.norm, carry0, spec)[0]
+            grads = jax.grad(loss_fn)(state.policy_params)
+            state, m = self.apply_policy_grad(state, grads)
+            return state, {"imagined_grad_norm": m["grad_norm"]}
+
+        keys = jax.random.split(jax.random.fold_in(state.key, 0x1A6), self.cfg.policy.imagined_updates)
+        state, m = jax.lax.scan(one, state, keys)
         return state, jax.tree.map(jnp.mean, m)
 
     def diagnostics(self, state: TrainState, rollout: Rollout) -> dict:
