@@ -17,56 +17,55 @@ envs.brax_envs.BraxEnv, exactly as experiments/train_expert.py makes them.
 
 Per env, writes under --out-dir:
   <env>.npz                 demonstrations (mairl_jax.data format 1), --episodes episodes of the deterministic
-                            policy, at most --episode-length steps each, recorded with BraxEnv on MJX
+                            policy, at most --episode-length steps each, recorded with BraxEnv on MJX (pure-JAX
+                            envs: on the env itself)
   <env>_meta.json           train_expert.py's keys (expert_return / random_return {mean, std, min, max,
                             mean_length, terminated, episodes} from the MJX recording, ppo, eval_curve, wall_s,
                             device, versions, ...) plus trained_on='cpu', trainer, train_simulator,
                             native_expert_return (same policy, same episode count, native engine),
                             sim_check_one_step (native one-step prediction of the recorded MJX transitions)
-  <env>_cpu_ppo_params.pkl  pickle: policy_params (obs normaliser mean/std + actor; what make_policy takes),
-                            value net, config, training summary. `--params FILE` re-records without training.
+  <env>_cpu_ppo_params.pkl  pickle (PARAMS_FORMAT): config, policy_config, policy_params, value_params, norm
+                            (the normaliser's arrays), train_info. `--params FILE` re-records without training.
   <env>_expert.html         brax viewer of the first expert episode (skipped, with a warning, if rendering fails)
 
 Native simulator: envs.native_mujoco.NativeVecEnv, a numpy-facing batch of envs.native_mujoco.NativeEnv (the
-project's one native simulator): the brax env's own reset / step / reward / observation code in JAX with its
-physics (n_frames substeps with ctrl = action) stepped by MuJoCo's C engine in a mujoco.batch.Batch, on the brax
-env's own MjModel (System.mj_model) with the System's solver options copied over (brax's mjx ant sets Newton, 1
-iteration, 4 line-search steps and no Euler damping through sys.tree_replace, which does not touch mj_model).
-Generic, so every brax env with an mjx backend trains here (one set of PPO defaults; tuned on halfcheetah only). Before
-this simulator was shared, this script had its own per-env numpy re-implementation of halfcheetah / ant (measured,
-64 envs, 2-core machine, idle: halfcheetah 35k env steps/s on 1 thread; the shared one adds one jitted JAX call
-per step, see docs/RESULTS.md "Native MuJoCo backend (CPU)"). BraxEnv's time limit: truncation at episode_length,
-auto-reset.
+project's one native simulator): the brax env's own reset / step / reward / observation code in JAX with its physics
+(n_frames substeps with ctrl = action) stepped by MuJoCo's C engine in a mujoco.batch.Batch, on the brax env's own
+MjModel (System.mj_model) with the System's solver options copied over (brax's mjx ant sets Newton, 1 iteration, 4
+line-search steps and no Euler damping through sys.tree_replace, which does not touch mj_model). Generic, so every
+brax env with an mjx backend trains here (one set of PPO defaults for all). Before this simulator was shared, this
+script had its own per-env numpy re-implementation of halfcheetah / ant (measured, 64 envs, 2-core machine, idle:
+halfcheetah 35k env steps/s on 1 thread; the shared one adds one jitted JAX call per step, see docs/RESULTS.md
+"Native MuJoCo backend (CPU)"). BraxEnv's time limit: truncation at episode_length, auto-reset.
 
-Match with MJX (sim_match, --check-sim; tests/test_train_expert_cpu.py and tests/test_native_mujoco.py). The
-shared simulator, same reset keys (so the same initial states, from brax's own reset code), same uniform random
-actions, MJX in float64: identical observations and rewards (after the float32 cast) over 10 steps for
-halfcheetah, hopper, walker2d, humanoid, reacher, inverted_(double_)pendulum and ant with a converged solver.
-Measured earlier with this script's previous simulator, same (qpos, qvel), 4 envs, 50 steps, no resets: MJX in float64 (JAX_ENABLE_X64=1) vs native: halfcheetah max
-|obs diff| 8e-7 .. 2e-6, |reward diff| 6e-8 .. 1e-7 (the float32 cast of the native obs); ant with a converged
-solver on both sides (50 iterations): 5e-7 / 1e-7, 88 terminations, all at the same steps. Ant with brax's
-mjx options (1 Newton iteration, 4 line-search steps): 5e-7 for the first 5 steps, then O(1) apart at a
-contact change (MJX's and MuJoCo C's partial solves differ). That 1-iteration solve is far from converged, so
-the native engine keeps brax's options: with them it tracks float32 MJX for a median 9.5 steps (first error >
-1e-2, 32 envs, smooth random actions) where a converged native solve departs at step 1. MJX float32 (what
-the recording uses) vs native, halfcheetah: 1e-6 .. 2e-5 after 1-2 steps, 5e-4 .. 3e-3 after 3-10, O(1) after
-~30 (two seeds): the dynamics are chaotic, and a 1e-6 perturbation of qpos grows the same way in the native
-engine alone. The
-float32 check that stays meaningful is one step at a time: from each MJX-recorded s_t, native(s_t, a_t) vs
-the recorded s_{t+1} (meta sim_check_one_step; the obs does not carry the solver warmstart, zero natively:
-halfcheetah expert, 50k transitions, max 5.5e-3, mean 3.2e-5; ant, whose 1-iteration solve depends strongly
-on the warmstart: max 14, mean 1.6e-2).
+Match with MJX (sim_match, --check-sim; tests/test_train_expert_cpu.py and tests/test_native_mujoco.py). The shared
+simulator, same reset keys (so the same initial states, from brax's own reset code), same uniform random actions,
+MJX in float64: identical observations and rewards (after the float32 cast) over 10 steps for halfcheetah, hopper,
+walker2d, humanoid, reacher, inverted_(double_)pendulum and ant with a converged solver. Measured earlier with this
+script's previous simulator, same (qpos, qvel), 4 envs, 50 steps, no resets: MJX in float64 (JAX_ENABLE_X64=1) vs
+native: halfcheetah max |obs diff| 8e-7 .. 2e-6, |reward diff| 6e-8 .. 1e-7 (the float32 cast of the native obs);
+ant with a converged solver on both sides (50 iterations): 5e-7 / 1e-7, 88 terminations, all at the same steps. Ant
+with brax's mjx options (1 Newton iteration, 4 line-search steps): 5e-7 for the first 5 steps, then O(1) apart at a
+contact change (MJX's and MuJoCo C's partial solves differ). That 1-iteration solve is far from converged, so the
+native engine keeps brax's options: with them it tracks float32 MJX for a median 9.5 steps (first error > 1e-2, 32
+envs, smooth random actions) where a converged native solve departs at step 1. MJX float32 (what the recording uses)
+vs native, halfcheetah: 1e-6 .. 2e-5 after 1-2 steps, 5e-4 .. 3e-3 after 3-10, O(1) after ~30 (two seeds): the
+dynamics are chaotic, and a 1e-6 perturbation of qpos grows the same way in the native engine alone. The float32
+check that stays meaningful is one step at a time: from each MJX-recorded s_t, native(s_t, a_t) vs the recorded
+s_{t+1} (meta sim_check_one_step; the obs does not carry the solver warmstart, zero natively: halfcheetah expert,
+50k transitions, max 5.5e-3, mean 3.2e-5; ant, whose 1-iteration solve depends strongly on the warmstart: max 14,
+mean 1.6e-2).
 
 PPO (train_ppo): the project's PPO, mairl_jax.baselines.ppo.Ppo (collect through the env inside jit, GAE
 bootstrapped from V(true s_{t+1}) at time limits, clipped surrogate, value MSE, entropy bonus, Adam with global-norm
 clipping), with the project's policy (mairl_jax.policy.Policy: a clipped Gaussian with a state-dependent std on
 continuous envs, Bernoulli on EnvSpec.binary_actions, categorical on discrete envs; mairl_jax.networks.MLP) and
 normaliser (mairl_jax.normalizer: fit to num_envs x explore_steps random-action transitions, then fixed; the
-identity for one-hot envs). The host adds what Ppo leaves to its caller: rewards divided by the running std of
-the discounted return (RunningMeanStd), the wall-clock guard (`--max-minutes`, compile included, stops at the
-first iteration past it and keeps the latest parameters), evaluation and logging. One PPOConfig for every env:
-tanh MLPs (64, 64), discount 0.99, GAE(0.95), 64 envs x 64-step unrolls (4,096 steps per update), 10 epochs of 8
-minibatches, lr 3e-4 (constant), clip 0.2, value cost 0.5, entropy 1e-3, grad-norm clip 0.5; the flags
+identity for one-hot envs). The host adds what Ppo leaves to its caller: rewards divided by the running std of the
+discounted return (RunningMeanStd), the wall-clock guard (`--max-minutes`, compile included, stops at the first
+iteration past it and keeps the latest parameters), evaluation and logging. One PPOConfig for every env: ReLU MLPs
+(64, 64) for policy and value, discount 0.99, GAE(0.95), 64 envs x 64-step unrolls (4,096 steps per update), 10
+epochs of 8 minibatches, lr 3e-4 (constant), clip 0.2, value cost 0.5, entropy 1e-3, grad-norm clip 0.5; the flags
 --num-timesteps, --num-envs, --train-seed override it.
 
 The measurements below were made with this script's previous PPO (its own numpy loop, networks and running
@@ -99,6 +98,7 @@ import pickle
 import sys
 import time
 import warnings
+from typing import Any
 
 import numpy as np
 
@@ -178,6 +178,29 @@ def fit_normalizer(env, key, cfg: PPOConfig):
     return normalizer.fit(tr.obs, tr.act, tr.next_obs, enabled=not env.spec.discrete)
 
 
+@dataclasses.dataclass(frozen=True)
+class Trained:
+    """What train_ppo trains: the policy (mairl_jax.policy.Policy) with its parameters, and the value net's."""
+
+    policy: Any
+    policy_params: Any
+    value_params: Any
+
+
+@dataclasses.dataclass(frozen=True)
+class Expert:
+    """What acts (policy_params): the Policy, its parameters and the observation normaliser (mairl_jax.normalizer)."""
+
+    policy: Any
+    params: Any
+    norm: Any
+
+
+def policy_params(trained: Trained, norm) -> Expert:
+    """The Expert of a training result (train_ppo's first two values)."""
+    return Expert(trained.policy, trained.policy_params, norm)
+
+
 def policy_factory(policy, norm):
     """brax-style make_policy(params, deterministic)(obs [B, do], key) -> (action [B, da], {}) of a Policy with
     normaliser `norm`, as experiments.train_expert.make_recorder calls it."""
@@ -212,22 +235,29 @@ class RunningMeanStd:
         return np.sqrt(self.var + 1e-8)
 
 
-def deterministic_returns(env, policy, params, norm, episodes: int, seed: int) -> list[float]:
-    """Each of `episodes` envs' first episode with the deterministic policy (mairl_jax.evaluate): [episodes]."""
+def episode_returns(env, expert: Expert, episodes: int, seed: int, deterministic: bool = True) -> list[float]:
+    """Each of `episodes` envs' first episode (mairl_jax.evaluate.episode_returns; the mean action if
+    deterministic): [episodes]."""
     import jax
 
     from mairl_jax import evaluate
 
-    fn = jax.jit(lambda p, k: evaluate.episode_returns(env, evaluate.policy_act_fn(policy, p, norm, True), k,
-                                                       episodes))
-    return np.asarray(fn(params, jax.random.PRNGKey(seed)), np.float64).tolist()
+    fn = jax.jit(lambda p, k: evaluate.episode_returns(
+        env, evaluate.policy_act_fn(expert.policy, p, expert.norm, deterministic), k, episodes))
+    return np.asarray(fn(expert.params, jax.random.PRNGKey(seed)), np.float64).tolist()
+
+
+def evaluate_native(env_name: str, expert: Expert, num_envs: int, episode_length: int, seed: int,
+                    deterministic: bool = True) -> list[float]:
+    """episode_returns on the training engine of `env_name` (native MuJoCo where the env takes a backend):
+    each of num_envs envs' FIRST episode (to termination or the time limit), [num_envs]."""
+    return episode_returns(make_env(env_name, "train", episode_length), expert, num_envs, seed, deterministic)
 
 
 def train_ppo(env_name: str, cfg: PPOConfig, max_minutes: float | None, log=print, sim_threads: int = 1,
-              log_every_s: float = 5.0) -> dict:
+              log_every_s: float = 5.0):
     """Ppo on the training engine of `env_name` (make_env). Stops at num_timesteps or, at the first update past
-    max_minutes of wall clock, keeping the latest parameters. Returns {policy, policy_params, value_params, norm,
-    info}."""
+    max_minutes of wall clock, keeping the latest parameters. Returns (Trained, the normaliser, info)."""
     import jax
     import jax.numpy as jnp
 
@@ -265,7 +295,7 @@ def train_ppo(env_name: str, cfg: PPOConfig, max_minutes: float | None, log=prin
 
     def do_eval(tag):
         t = time.perf_counter()
-        rets = deterministic_returns(env, policy, state.policy_params, norm, cfg.eval_envs, seed=10_000 + it)
+        rets = episode_returns(env, Expert(policy, state.policy_params, norm), cfg.eval_envs, seed=10_000 + it)
         recent = [r for _, r, _ in finished[-2 * N:]]
         row = dict(step=int(steps), wall_s=round(time.perf_counter() - t0, 1),
                    eval_return=float(np.mean(rets)), eval_return_std=float(np.std(rets)),
@@ -323,8 +353,7 @@ def train_ppo(env_name: str, cfg: PPOConfig, max_minutes: float | None, log=prin
                 train_episodes=[dict(step=s, ret=round(r, 2), len=n) for s, r, n in finished][-200:],
                 timing_s=dict(iterations=round(t_iter, 1), first_iteration_incl_compile=round(compile_s or 0.0, 1)),
                 last_update_metrics=metrics)
-    return dict(policy=policy, policy_params=state.policy_params, value_params=state.value_params, norm=norm,
-                info=info)
+    return Trained(policy, state.policy_params, state.value_params), norm, info
 
 
 def _numpy(tree):
@@ -333,16 +362,14 @@ def _numpy(tree):
     return jax.tree_util.tree_map(np.asarray, tree)
 
 
-def save_params(path: str, env_name: str, trained: dict, cfg: PPOConfig) -> None:
+def save_params(path: str, env_name: str, trained: Trained, norm, info: dict, cfg: PPOConfig) -> None:
     """Pickle: format, env, config, policy_config, policy_params, value_params, norm (the Normalizer's fields)
     and train_info (numpy arrays only); load_params / restore read it back."""
     blob = dict(format=PARAMS_FORMAT, env=env_name, config=dataclasses.asdict(cfg),
-                policy_config=dataclasses.asdict(trained["policy"].cfg),
-                policy_params=_numpy(trained["policy_params"]), value_params=_numpy(trained["value_params"]),
-                norm={f.name: np.asarray(getattr(trained["norm"], f.name))
-                      for f in dataclasses.fields(trained["norm"])},
-                train_info={k: trained["info"][k] for k in ("train_wall_s", "trained_steps", "stopped_early",
-                                                            "eval_curve")})
+                policy_config=dataclasses.asdict(trained.policy.cfg),
+                policy_params=_numpy(trained.policy_params), value_params=_numpy(trained.value_params),
+                norm={f.name: np.asarray(getattr(norm, f.name)) for f in dataclasses.fields(norm)},
+                train_info={k: info[k] for k in ("train_wall_s", "trained_steps", "stopped_early", "eval_curve")})
     with open(path, "wb") as f:
         pickle.dump(blob, f)
 
@@ -356,8 +383,8 @@ def load_params(path: str) -> dict:
     return blob
 
 
-def restore(blob: dict, env) -> tuple:
-    """(Policy, policy params, Normalizer) of a load_params blob, for `env`."""
+def restore(blob: dict, env) -> Expert:
+    """The Expert of a load_params blob, for `env`."""
     import jax
     import jax.numpy as jnp
 
@@ -367,7 +394,7 @@ def restore(blob: dict, env) -> tuple:
 
     policy = Policy.for_env(PolicyConfig(**blob["policy_config"]), env)
     norm = Normalizer(**{k: jnp.asarray(v) for k, v in blob["norm"].items()})
-    return policy, jax.tree_util.tree_map(jnp.asarray, blob["policy_params"]), norm
+    return Expert(policy, jax.tree_util.tree_map(jnp.asarray, blob["policy_params"]), norm)
 
 
 # ==================================================================================================
@@ -389,7 +416,7 @@ def _first_episodes(rec) -> list:
     return eps
 
 
-def record_jax_env(env_name: str, env, policy, params, norm, episodes: int, args) -> dict:
+def record_jax_env(env_name: str, env, expert: Expert, episodes: int, args) -> dict:
     """`episodes` deterministic-policy and random episodes through `env` itself, the demo npz (args.out or
     OUT_DIR/<env>.npz); the dict experiments.train_expert.write_meta takes (no html: not a brax env)."""
     import jax
@@ -412,7 +439,7 @@ def record_jax_env(env_name: str, env, policy, params, norm, episodes: int, args
         return jax.lax.scan(body, state0, jax.random.split(key_act, steps))[1]
 
     key_expert, key_random = jax.random.split(jax.random.PRNGKey(args.seed))
-    expert_fn = evaluate.policy_act_fn(policy, params, norm, True)
+    expert_fn = evaluate.policy_act_fn(expert.policy, expert.params, expert.norm, True)
     expert_eps = _first_episodes(jax.jit(lambda k: rollout(expert_fn, k))(key_expert))
     random_eps = _first_episodes(jax.jit(lambda k: rollout(evaluate.random_act_fn(env.spec), k))(key_random))
     npz_path = args.out if args.out else os.path.join(args.out_dir, f"{env_name}.npz")
@@ -514,7 +541,7 @@ def run_one(env_name: str, args, log=print) -> dict:
         if blob["env"] != env_name:
             raise SystemExit(f"{args.params}: params of env {blob['env']!r}, not {env_name!r}")
         cfg = PPOConfig(**blob["config"])
-        policy, params, norm = restore(blob, train_env)
+        expert = restore(blob, train_env)
         info = blob.get("train_info") or dict(train_wall_s=0.0, trained_steps=None, stopped_early=None,
                                               eval_curve=[])
         params_path = os.path.abspath(args.params)
@@ -522,13 +549,13 @@ def run_one(env_name: str, args, log=print) -> dict:
     else:
         engine = f"native MuJoCo {mujoco.__version__}" if native else f"{type(train_env).__name__} (JAX)"
         log(f"[{env_name}] {engine} on CPU; PPO {json.dumps(dataclasses.asdict(cfg))}")
-        trained = train_ppo(env_name, cfg, args.max_minutes, log=log, sim_threads=args.sim_threads)
-        save_params(params_path, env_name, trained, cfg)
-        policy, params, norm, info = (trained[k] for k in ("policy", "policy_params", "norm", "info"))
+        trained, norm, info = train_ppo(env_name, cfg, args.max_minutes, log=log, sim_threads=args.sim_threads)
+        save_params(params_path, env_name, trained, norm, info, cfg)
+        expert = policy_params(trained, norm)
 
     # Deterministic return on the training engine over the same episode count and length as the recording.
     t_nat = time.perf_counter()
-    native_rets = deterministic_returns(train_env, policy, params, norm, episodes, seed=args.seed + 1)
+    native_rets = episode_returns(train_env, expert, episodes, seed=args.seed + 1)
     native_eval_s = time.perf_counter() - t_nat
     log(f"[{env_name}] deterministic return on the training engine {np.mean(native_rets):.1f} +- "
         f"{np.std(native_rets):.1f} ({episodes} eps x {episode_length} steps, {native_eval_s:.1f}s)")
@@ -536,9 +563,10 @@ def run_one(env_name: str, args, log=print) -> dict:
     # brax / UR5 envs: record through OUR BraxEnv on MJX with the recorder of experiments.train_expert.
     rec_env = make_env(env_name, "record", episode_length)
     if hasattr(rec_env, "brax_env"):
-        rec = record_demos(env_name, rec_env, policy_factory(policy, norm), params, episodes, args)
+        rec = record_demos(env_name, rec_env, policy_factory(expert.policy, expert.norm), expert.params, episodes,
+                           args)
     else:
-        rec = record_jax_env(env_name, rec_env, policy, params, norm, episodes, args)
+        rec = record_jax_env(env_name, rec_env, expert, episodes, args)
     if native and hasattr(rec_env, "brax_env"):
         check = one_step_check(env_name, rec["expert_eps"])
     else:
