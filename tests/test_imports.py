@@ -231,6 +231,31 @@ def test_no_upward_imports():
         f"{a} (layer {layer(a)}) line {line} imports {b} (layer {layer(b)})" for a, line, b in found)
 
 
+def test_one_registration_path_for_every_env():
+    """envs/registry.py lists the built-in envs; no other module of the project calls register() (no env registers
+    itself as a side effect of an import), and importing the registry imports neither brax nor mujoco."""
+    import os
+    import subprocess
+
+    callers = []
+    for name, path in project_modules().items():
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Call) and name != "envs.registry":
+                f = node.func
+                bare = isinstance(f, ast.Name) and f.id == "register"
+                dotted = isinstance(f, ast.Attribute) and f.attr == "register"
+                if bare or (dotted and getattr(f.value, "id", "") == "registry"):
+                    callers.append(f"{name} line {node.lineno}")
+    assert not callers, "register() outside envs/registry.py: " + ", ".join(callers)
+    code = ("import sys; from envs import registry; names = registry.names(); "
+            "print(len(names), 'brax' in sys.modules, 'mujoco' in sys.modules, 'ur5_grasp' in names)")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=dict(os.environ, JAX_PLATFORMS="cpu"),
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    count, brax, mujoco, ur5 = out.stdout.split()
+    assert int(count) > 10 and (brax, mujoco, ur5) == ("False", "False", "True"), out.stdout
+
+
 def test_mujoco_mjx_warp_lines_are_silenced_unless_verbose():
     """mujoco-mjx prints "Failed to import warp" (no logger) when its optional warp backend is absent: envs'
     import hook (envs/_quiet.py) drops those lines; MAIRL_VERBOSE=1 keeps them."""
