@@ -22,10 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.provenance import device, git_commit
-
-ROOT = Path(__file__).resolve().parent.parent
-RESULTS = ROOT / "docs" / "results"
+from experiments.tables import RESULTS, ROOT, device, git_commit  # noqa: F401  (ROOT, RESULTS: others import them here)
+from experiments.tables import fmt as _fmt
 # (algo as used by --algo, reward_input)
 METHODS = (
     ("mairl", "s"), ("mairl", "s,a"), ("airl", "s"), ("airl", "s,a"), ("gail", "s"), ("gan_gcl", "s"),
@@ -60,10 +58,6 @@ def aggregate(algo: str, reward_input: str, summaries: list[dict], seeds: list[i
                                                                           "reward_epic", "state_digest")}
     rec["command"] = cmd_template
     return rec
-
-
-def _fmt(stat, digits=2) -> str:
-    return "n/a" if stat is None else f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
 
 
 def markdown(records: list[dict], meta: dict) -> str:

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments import table2_mujoco as t2
-from experiments.table1_gridworld import RESULTS, ROOT, device, git_commit
+from experiments.tables import RESULTS, ROOT, device, git_commit
 from mairl_jax import data
 
 ENVS = ("ur5_reach", "ur5_grasp")

@@ -1,158 +1,244 @@
-"""experiments.table2_mujoco without training: the command plan (dry run), aggregation, expert rows, markdown."""
+"""experiments.table2_mujoco and experiments.tables: statistics against hand-computed values, the plan and its row
+labels, the sample-efficiency verdict from synthetic metrics rows, the table assembled from synthetic runs
+(--reuse), --dry-run, and one --quick run of BC."""
+import dataclasses
 import json
 import shlex
+import time
 
 import numpy as np
 import pytest
 
 from experiments import table2_mujoco as t2
+from experiments import tables
 
 
 def _flag(cmd, name):
     return cmd[cmd.index(name) + 1]
 
 
-def test_dry_run_lists_every_env_method_seed(capsys, tmp_path):
-    code = t2.main(["--dry-run", "--seeds", "3", "--quick", "--iterations", "6", "--runs-dir", str(tmp_path),
-                    "--", "--demos", "/tmp/d.npz", "--train.eval_episodes", "2"])
+# ------------------------------------------------------------------------------------------------- statistics
+def test_iqm_hand_computed():
+    assert tables.iqm([5.0, 1.0, 3.0, 100.0, 2.0]) == pytest.approx(10.0 / 3.0)  # cut 1 each end: 2, 3, 5
+    assert tables.iqm([4.0, 1.0, 3.0, 2.0]) == pytest.approx(2.5)  # 2, 3
+    assert tables.iqm(range(1, 9)) == pytest.approx(4.5)  # cut 2 each end: 3..6
+    assert tables.iqm([4.0, 8.0]) == pytest.approx(6.0) and tables.iqm([7.0]) == 7.0  # n < 4: the mean
+    assert tables.iqm([]) is None and tables.iqm([None, 2.0]) == 2.0
+
+
+def test_bootstrap_ci_hand_computed():
+    assert tables.bootstrap_ci([3.0, 3.0, 3.0]) == (3.0, 3.0)
+    # two values: resample means 0, 0.5, 1 with probabilities 1/4, 1/2, 1/4 -> 2.5th pct 0, 97.5th pct 1
+    assert tables.bootstrap_ci([0.0, 1.0]) == (0.0, 1.0)
+    # one 10 among five 0s: mean = 2 K, K ~ Binomial(5, 0.2); P(K = 0) = 0.328 > 0.025 and
+    # P(K <= 2) = 0.942 < 0.975 < P(K <= 3) = 0.993, so the CI is [0, 6]
+    assert tables.bootstrap_ci([0.0, 0.0, 0.0, 0.0, 10.0]) == (0.0, 6.0)
+    x = [0.1, 0.5, 0.4, 0.9, 0.7]
+    assert tables.bootstrap_ci(x) == tables.bootstrap_ci(list(x))  # fixed seed: reproducible
+    lo, hi = tables.bootstrap_ci(x)
+    assert lo < np.mean(x) < hi and min(x) <= lo and hi <= max(x)
+    assert tables.bootstrap_ci([]) is None
+    s = tables.seed_stats([1.0, None, 3.0])
+    assert s == {"mean": 2.0, "std": 1.0, "ci95": [1.0, 3.0], "iqm": 2.0, "n": 2}
+    assert tables.fmt_ci(s) == "2.00 [1.00, 3.00]" and tables.seed_stats([None]) is None
+
+
+# ------------------------------------------------------------------------------------------- plan and labels
+def test_row_labels_and_flags():
+    from mairl_jax import cli, variants
+
+    args = t2.parse_args(["--preset", "cpu", "--envs", "halfcheetah"])
+    labels = {row.key: t2.row_label("halfcheetah", row, args)[0] for row in args.rows}
+    assert labels == {"bc": "BC", "gail": "GAIL", "gan_gcl": "GAN_GCL", "airl_s": "AIRL(s)", "airl_sa": "AIRL(s,a)",
+                      "mgail": "MGAIL", "mairl_s": "MAIRL(s)", "mairl_sa": "MAIRL(s,a)",
+                      "mairl_ours": "MAIRL(s,a) + D-weighted BC (w=1)",
+                      "mairl_control": "MAIRL(s,a) + D-weighted BC (w=1), D frozen at init (control)"}
+    base = ["--env", "halfcheetah", "--algo", "mairl", "--reward-input", "s,a", "--preset", "cpu"]
+    for key in ("mairl_s", "mairl_sa"):  # the paper's generator: no expert term, nothing label names
+        cfg = t2.effective_config("halfcheetah", t2.BY_KEY[key], args)
+        assert cfg.policy.expert_term_weight == 0 and cfg.policy.bc_weight == 0 and cfg.critic.kind == "none"
+        default = cli.parse([*base[:5], t2.BY_KEY[key].reward_input, *base[6:]])
+        strip = lambda c: dataclasses.replace(c, run_dir=None, seed=0, force_new=False)
+        assert strip(cfg) == strip(variants.with_paper_generator(default))
+        assert "policy.expert_term_weight" not in variants.deviations(cfg)
+    ours = t2.effective_config("halfcheetah", t2.BY_KEY["mairl_ours"], args)
+    assert ours.policy.expert_term_weight == 1 and ours.preset == "cpu" and ours.disc.lr > 0
+    control = t2.effective_config("halfcheetah", t2.BY_KEY["mairl_control"], args)
+    assert control.disc.lr == 0 and dataclasses.replace(control, disc=ours.disc) == ours
+    cmd = [j[-1] for j in t2.plan(args) if j[1].key == "mairl_control"][0]
+    assert _flag(cmd, "--disc.lr") == "0" and _flag(cmd, "--preset") == "cpu" and "--policy.expert-term-weight" not in cmd
+    assert "D frozen at init" in t2.row_label("halfcheetah", t2.BY_KEY["mairl_control"], args)[1]
+
+
+def test_dry_run_prints_every_command(capsys, tmp_path):
+    code = t2.main(["--dry-run", "--seeds", "3", "--quick", "--iterations", "6", "--max-minutes", "2.5",
+                    "--runs-dir", str(tmp_path), "--", "--demos", "/tmp/d.npz", "--train.eval-episodes", "2"])
     assert code == 0
     cmds = [shlex.split(line) for line in capsys.readouterr().out.strip().splitlines()]
-    assert len(cmds) == 2 * 8 * 3
-    seen = {(_flag(c, "--env"), _flag(c, "--algo"), _flag(c, "--reward-input"), int(_flag(c, "--seed"))) for c in cmds}
-    assert seen == {(e, a, r, s) for e in ("halfcheetah", "ant") for a, r in t2.METHODS for s in range(3)}
-    assert not {a for _, a, _, _ in seen} & {"maxent_irl", "lp_irl"}
+    assert len(cmds) == 2 * len(t2.ROWS) * 3
+    seen = {(_flag(c, "--env"), c[c.index("--run-dir") + 1].split("/")[-1]) for c in cmds}
+    assert len(seen) == len(cmds)  # every (env, row, seed) its own run dir
     for c in cmds:
-        assert c[1:3] == ["-m", "mairl_jax.cli"] and "--force-new" in c
-        assert _flag(c, "--preset") == "tiny" and _flag(c, "--train.iterations") == "6"
-        assert c[-4:] == ["--demos", "/tmp/d.npz", "--train.eval_episodes", "2"]
-        ri = _flag(c, "--reward-input").replace(",", "")
-        expect = tmp_path / _flag(c, "--env") / f"{_flag(c, '--algo')}-{ri}-s{_flag(c, '--seed')}"
-        assert _flag(c, "--run-dir") == str(expect)
+        assert c[1:3] == ["-m", "mairl_jax.cli"] and "--force-new" in c and _flag(c, "--preset") == "tiny"
+        assert _flag(c, "--train.iterations") == "6" and _flag(c, "--train.max-minutes") == "2.5"
+        assert c[-4:] == ["--demos", "/tmp/d.npz", "--train.eval-episodes", "2"]
+    rows = [(_flag(c, "--algo"), _flag(c, "--reward-input"), c[c.index("--run-dir") + 1]) for c in cmds]
+    assert ("mairl", "s,a", str(tmp_path / "ant" / "mairl_control-sa-s2")) in rows
+    assert ("airl", "s,a", str(tmp_path / "halfcheetah" / "airl-sa-s0")) in rows
 
 
-def test_dry_run_default_and_only(capsys):
-    assert t2.main(["--dry-run", "--envs", "ant", "--only", "gail,mairl", "--seeds", "1"]) == 0
+def test_dry_run_only_and_refusals(capsys):
+    assert t2.main(["--dry-run", "--envs", "ant", "--only", "gail,mairl", "--seeds", "1", "--preset", "gpu"]) == 0
     cmds = [shlex.split(line) for line in capsys.readouterr().out.strip().splitlines()]
-    assert [(_flag(c, "--algo"), _flag(c, "--reward-input")) for c in cmds] == [("mairl", "s,a"), ("mairl", "s"),
-                                                                              ("gail", "s")]
-    assert all(_flag(c, "--env") == "ant" for c in cmds)
-    assert not any("--preset" in c or "--train.iterations" in c for c in cmds)
+    assert [c[c.index("--run-dir") + 1].split("/")[-1] for c in cmds] == [
+        "gail-s-s0", "mairl-s-s0", "mairl-sa-s0", "mairl_ours-sa-s0", "mairl_control-sa-s0"]
+    assert all(_flag(c, "--preset") == "gpu" and "--train.max-minutes" not in c for c in cmds)
+    for bad in (["--envs", "gridworld"], ["--only", "maxent_irl"], ["--quick", "--preset", "cpu"], ["--parallel", "0"]):
+        with pytest.raises(SystemExit):
+            t2.parse_args(bad)
+    tpl = t2.template("ant", t2.BY_KEY["airl_sa"], t2.parse_args(["--quick", "--runs-dir", str(t2.ROOT / "runs" / "t")]))
+    assert tpl.startswith("python -m mairl_jax.cli --env ant --algo airl --reward-input s,a --seed '{seed}'")
+    assert "runs/t/ant/airl-sa-s{seed}" in tpl and tpl.endswith("--preset tiny")
 
 
-def test_bad_env_or_method_is_refused():
-    with pytest.raises(SystemExit):
-        t2.parse_args(["--envs", "gridworld"])
-    with pytest.raises(SystemExit):
-        t2.parse_args(["--only", "maxent_irl"])
+# ------------------------------------------------------------------------------------------- sample efficiency
+def _rows(steps, values, actions=None, wall=10.0):
+    actions = values if actions is None else actions
+    return [{"env_steps": s, "wall_s": wall * (i + 1), "normalized_return": v, "normalized_return_mean_action": a}
+            for i, (s, v, a) in enumerate(zip(steps, values, actions))]
 
 
-def test_template_has_seed_placeholder():
-    args = t2.parse_args(["--quick", "--runs-dir", str(t2.ROOT / "runs" / "t2"), "--", "--demos", "x.npz"])
-    tpl = t2.template("halfcheetah", "airl", "s,a", args)
-    assert tpl.startswith("python -m mairl_jax.cli --env halfcheetah --algo airl --reward-input s,a --seed")
-    assert "runs/t2/halfcheetah/airl-sa-s{seed}" in tpl and tpl.endswith("--preset tiny --demos x.npz")
+LABELS = {"mairl_sa": "MAIRL(s,a)", "airl_sa": "AIRL(s,a)", "gail": "GAIL", "mairl_ours": "MAIRL(s,a) + x"}
 
 
-def _summary(seed, norm, ret):
-    return {"seed": seed, "normalized_return": norm, "normalized_return_mean_action": norm + 0.1, "return_mean": ret,
-            "return_mean_action": ret + 100.0, "wall_s": 10.0 * (seed + 1), "env_steps": 4096,
-            "state_digest": f"d{seed}", "reward_pearson": None}
+def test_first_reach_mean_over_seeds():
+    seeds = [_rows([100, 200, 300], [0.5, 0.7, 0.9]), _rows([100, 200, 300], [0.7, 0.9, 0.9], wall=20.0)]
+    r = t2.first_reach(seeds, "normalized_return")
+    assert r == {"reached": True, "env_steps": 200, "wall_s": 40.0, "value": pytest.approx(0.8), "horizon": 300}
+    # another schedule: seed 2 evaluates at 150 / 250; at 200 its value is still the one at 150
+    seeds = [_rows([100, 200, 300], [0.5, 0.9, 0.9]), _rows([150, 250], [0.6, 0.9])]
+    r = t2.first_reach(seeds, "normalized_return")
+    assert r["env_steps"] == 250 and r["horizon"] == 250  # at 200: (0.9 + 0.6) / 2 = 0.75
+    never = t2.first_reach([_rows([100, 200], [0.1, 0.79])], "normalized_return")
+    assert never == {"reached": False, "env_steps": None, "wall_s": None, "value": pytest.approx(0.79),
+                     "horizon": 200}
+    assert t2.first_reach([], "normalized_return")["reached"] is False
+    assert t2.at_budget(seeds[0], "normalized_return", "env_steps", 250) == 0.9
+    assert t2.at_budget(seeds[0], "normalized_return", "wall_s", 5.0) is None
 
 
-def test_aggregate_with_a_failed_seed():
-    failed = [{"seed": 1, "returncode": 2, "stderr_tail": ["boom", "error: no demonstrations"]}]
-    rec = t2.aggregate("ant", "mairl", "s,a", [_summary(0, 0.5, 1000.0), _summary(2, 0.7, 1400.0)], [0, 2],
-                       "cmd {seed}", failed)
-    assert rec["env"] == "ant" and rec["method"] == "mairl(s,a)" and rec["seeds"] == [0, 2]
-    assert rec["normalized_return"] == {"mean": pytest.approx(0.6), "std": pytest.approx(0.1)}
-    assert rec["return_mean_action"] == {"mean": pytest.approx(1300.0), "std": pytest.approx(200.0)}
-    assert rec["wall_s"]["mean"] == pytest.approx(20.0) and rec["env_steps"] == {"mean": 4096.0, "std": 0.0}
-    assert "reward_pearson" not in rec and "reward_epic" not in rec
-    assert rec["per_seed"]["normalized_return"] == [0.5, 0.7] and rec["per_seed"]["state_digest"] == ["d0", "d2"]
-    assert rec["failed"] == failed and rec["command"] == "cmd {seed}"
+def test_sample_efficiency_verdicts():
+    fast, slow = _rows([100, 200, 300], [0.5, 0.85, 0.9]), _rows([100, 200, 300, 400], [0.2, 0.4, 0.6, 0.81])
+    never = _rows([100, 200, 300, 400], [0.2, 0.3, 0.3, 0.3])
+    # true: MAIRL at 200, AIRL at 400, GAIL never (over 400 >= 200 env steps); mean action: MAIRL never
+    out = t2.sample_efficiency({"mairl_sa": [fast], "airl_sa": [slow], "gail": [never]}, LABELS)
+    v = out["verdict"]
+    assert v["claim"] == "MAIRL(s,a) reaches 0.8 in fewer env steps than AIRL(s,a) and GAIL"
+    assert v["sampled"] == "true" and v["sampled_final"]["not_lower"] is True
+    assert out["methods"]["airl_sa"]["sampled"]["env_steps"] == 400 and out["methods"]["gail"]["sampled"]["reached"] is False
+    out = t2.sample_efficiency({"mairl_sa": [_rows([100, 200], [0.9, 0.9], [0.1, 0.2])], "airl_sa": [slow],
+                                "gail": [never]}, LABELS)
+    assert out["verdict"]["sampled"] == "true" and out["verdict"]["mean_action"] == "not reached"
+    # false: GAIL reaches 0.8 at the same env steps as MAIRL; its final score is higher too
+    out = t2.sample_efficiency({"mairl_sa": [fast], "airl_sa": [slow], "gail": [_rows([100, 200], [0.3, 0.95])]},
+                               LABELS)
+    assert out["verdict"]["sampled"] == "false" and "gail reaches it at 200" in out["verdict"]["sampled_why"]
+    assert out["verdict"]["sampled_final"] == {"mine": 0.9, "theirs": {"AIRL(s,a)": 0.81, "GAIL": 0.95},
+                                               "not_lower": False}
+    # not reached: MAIRL never gets there
+    out = t2.sample_efficiency({"mairl_sa": [never], "airl_sa": [slow], "gail": [fast]}, LABELS)
+    assert out["verdict"]["sampled"] == "not reached" and out["verdict"]["mean_action"] == "not reached"
+    # undetermined: AIRL stopped at 100 env steps (before MAIRL's 200) without reaching it; GAIL missing
+    out = t2.sample_efficiency({"mairl_sa": [fast], "airl_sa": [_rows([100], [0.1])]}, LABELS)
+    assert out["verdict"]["sampled"] == "undetermined" and out["verdict"]["sampled_final"]["not_lower"] is None
+    # a mean over seeds: one fast seed and one slow seed reach 0.8 together only at 300
+    out = t2.sample_efficiency({"mairl_ours": [fast, _rows([100, 200, 300], [0.1, 0.5, 0.8])], "airl_sa": [slow],
+                                "gail": [never]}, LABELS)
+    assert out["verdict"] is None and out["verdicts"]["mairl_ours"]["sampled"] == "true"
+    assert out["methods"]["mairl_ours"]["sampled"]["env_steps"] == 300
 
 
-def test_aggregate_all_failed_is_na():
-    rec = t2.aggregate("halfcheetah", "bc", "s", [], [], "c", [{"seed": 0, "returncode": 1, "stderr_tail": []}])
-    assert all(rec[k] is None for k in t2.STATS) and rec["method"] == "bc"
-    assert "| bc (0/1 seeds) | n/a | n/a | n/a | n/a | n/a | n/a |" == t2._row(rec)
+# ------------------------------------------------------------------------------------ the table from runs (--reuse)
+def _fake_run(rdir, cfg, scale, steps=(800, 1600, 2400)):
+    from mairl_jax.rundir import run_record
+
+    rdir.mkdir(parents=True, exist_ok=True)
+    (rdir / "config.json").write_text(json.dumps(run_record(cfg)))
+    bc = cfg.algo == "bc"
+    steps = [0, 0, 0] if bc else list(steps)
+    ret = lambda x: -100.0 + 1100.0 * x  # normalized x: random -100, expert 1000
+    norms = [scale * f for f in (0.3, 0.6, 1.0)]
+    rows = [{"iteration": 10 * (i + 1), "env_steps": s, "wall_s": 30.0 * (i + 1), "return_mean": ret(n),
+             "return_mean_action": ret(min(1.0, n + 0.1)), "disc_loss": 0.5} for i, (s, n) in enumerate(zip(steps, norms))]
+    rows.insert(1, {"iteration": 15, "env_steps": steps[0], "wall_s": 40.0, "disc_loss": 0.4})  # not evaluated
+    (rdir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (rdir / "summary.json").write_text(json.dumps({
+        "env": cfg.env, "algo": cfg.algo, "seed": cfg.seed, "iterations": 30, "env_steps": steps[-1], "wall_s": 90.0,
+        "return_mean": ret(norms[-1]), "return_mean_action": ret(min(1.0, norms[-1] + 0.1)), "expert_return": 1000.0,
+        "random_return": -100.0, "normalized_return": norms[-1], "normalized_return_mean_action": min(1.0, norms[-1] + 0.1),
+        "state_digest": "d", "demos_digest": "e"}))
+    (rdir / t2.PROVENANCE).write_text(json.dumps({"device": "gpu: FAKE H100", "commit": "feedbeef00", "command": "x"}))
 
 
-def test_expert_record_from_meta_and_missing(tmp_path):
-    meta = {"expert_return": {"mean": 5000.0, "std": 100.0}, "random_return": {"mean": -300.0, "std": 50.0}}
-    (tmp_path / "halfcheetah_meta.json").write_text(json.dumps(meta))
-    rec = t2.expert_record("halfcheetah", tmp_path)
-    assert rec["return_mean_action"] == {"mean": 5000.0, "std": 100.0} and rec["return_mean"] is None
-    assert rec["normalized_return_mean_action"]["mean"] == 1.0
-    assert rec["normalized_return_mean_action"]["std"] == pytest.approx(100.0 / 5300.0)
-    assert rec["random_return"]["mean"] == -300.0
-    missing = t2.expert_record("ant", tmp_path)
-    assert all(missing[k] is None for k in t2.STATS) and "ant_meta.json missing" in missing["note"]
-    assert t2._row(missing) == "| expert | n/a | n/a | n/a | n/a | n/a | n/a |"
+def test_reuse_assembles_the_table_from_runs_made_elsewhere(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(t2, "probe_device", lambda: {"backend": "cpu", "device": "cpu: test"})
+    monkeypatch.setattr(t2, "run_one", lambda *a, **k: pytest.fail("--reuse reran a finished run"))
+    runs, out = tmp_path / "runs", tmp_path / "out" / "table2.json"
+    argv = ["--envs", "halfcheetah", "--seeds", "2", "--only", "bc,gail,airl_sa,mairl_sa,mairl_ours,mairl_control",
+            "--preset", "gpu", "--reuse", "--runs-dir", str(runs), "--out", str(out)]
+    args = t2.parse_args(argv)
+    scale = {"bc": 0.8, "gail": 0.6, "airl_sa": 0.85, "mairl_sa": 0.95, "mairl_ours": 1.0, "mairl_control": 0.5}
+    for env, row, seed, rdir, _ in t2.plan(args):
+        cfg = t2.effective_config(env, row, args, seed, str(rdir))
+        _fake_run(rdir, cfg, scale[row.key] - 0.05 * seed)
+    stale = t2.run_dir(runs, "halfcheetah", "gail", "s", 1)  # another config: not reused, so it would be rerun
+    assert t2.reusable("halfcheetah", t2.BY_KEY["gail"], 1, stale, args)
+    assert not t2.reusable("halfcheetah", t2.BY_KEY["gail"], 1, stale, t2.parse_args([*argv, "--iterations", "7"]))
+    assert t2.main(argv) == 0
+    doc = json.loads(out.read_text())
+    md = out.with_suffix(".md").read_text()
+    assert out.with_suffix(".png").stat().st_size > 0
+    rec = {r["key"]: r for r in doc["records"]}
+    assert set(rec) == {"expert", "random", *scale}
+    assert doc["budgets"]["halfcheetah"]["env_steps"] == 2400 and doc["budgets"]["halfcheetah"]["wall_s"] == 90.0
+    ours = rec["mairl_ours"]
+    assert ours["method"] == "MAIRL(s,a) + D-weighted BC (w=1)" and ours["preset"] == "gpu"
+    assert ours["device"] == "gpu: FAKE H100" and ours["reused"] == [True, True]
+    assert ours["final"]["normalized_return"]["mean"] == pytest.approx(0.975)
+    assert ours["final"]["normalized_return"]["ci95"] == [pytest.approx(0.95), pytest.approx(1.0)]
+    assert ours["at_env_steps"]["normalized_return"]["mean"] == pytest.approx(0.975)
+    assert ours["curves"]["0"]["env_steps"] == [800, 1600, 2400]
+    assert rec["mairl_sa"]["method"] == "MAIRL(s,a)" and "--policy.expert-term-weight 0" in rec["mairl_sa"]["command"]
+    assert rec["mairl_control"]["method"].endswith("D frozen at init (control)")
+    assert "--disc.lr 0" in rec["mairl_control"]["command"]
+    assert rec["expert"]["final"]["normalized_return_mean_action"]["mean"] == 1.0
+    # sample efficiency: MAIRL(s,a) 0.95/0.9 -> 0.6 x 0.925 < 0.8 at 1600, reaches at 2400; AIRL(s,a) 0.825 at 2400
+    eff = doc["sample_efficiency"]["halfcheetah"]
+    assert eff["methods"]["mairl_sa"]["sampled"]["env_steps"] == 2400
+    assert eff["verdict"]["sampled"] == "false"  # AIRL(s,a) reaches 0.8 at 2400 as well
+    assert eff["verdicts"]["mairl_ours"]["sampled"] == "false"
+    assert eff["methods"]["bc"]["mean_action"]["env_steps"] == 0  # BC: no env steps
+    for text in ("| MAIRL(s,a) + D-weighted BC (w=1) | gpu | gpu: FAKE H100 | 0.97 [0.95, 1.00] | 0.97 |",
+                 "MAIRL(s,a) + D-weighted BC (w=1), D frozen at init (control)", "### At an equal env-step budget: "
+                 "2,400 env steps", "### At an equal wall-clock budget: 90 s",
+                 "**MAIRL(s,a) reaches 0.8 in fewer env steps than AIRL(s,a) and GAIL**: sampled policy **false**",
+                 "| expert | - | - | n/a | n/a | 1.00 | - |", "- MAIRL(s,a) (`mairl_sa`): `python -m mairl_jax.cli"):
+        assert text in md, text
+    assert "reused" in capsys.readouterr().out
 
 
-def test_markdown_tables_rows_and_notes(tmp_path):
-    (tmp_path / "ant_meta.json").write_text(json.dumps(
-        {"expert_return": {"mean": 4000.0, "std": 10.0}, "random_return": {"mean": -100.0, "std": 5.0}}))
-    failed = [{"seed": 1, "returncode": 3, "stderr_tail": ["error: halted at iteration 4"]}]
-    records = [t2.expert_record("halfcheetah", tmp_path),
-               t2.aggregate("halfcheetah", "gail", "s", [_summary(0, 0.25, 1234.5)], [0], "c", failed),
-               t2.expert_record("ant", tmp_path),
-               t2.aggregate("ant", "airl", "s", [_summary(0, 0.5, 10.0), _summary(1, 0.5, 20.0)], [0, 1], "c")]
-    meta = {"envs": ["halfcheetah", "ant"], "seeds": [0, 1], "quick": True, "commit": "abcdef0123456789",
-            "device": "cpu: test"}
-    md = t2.markdown(records, meta)
-    hc, ant = md.split("\nant (brax mjx)")
-    assert hc.startswith("halfcheetah (brax mjx), seeds [0, 1], commit abcdef0123, cpu: test — QUICK")
-    header = ("| method | return | return (mean action) | normalized return | normalized return (mean action) "
-              "| wall s | env steps |")
-    assert md.count(header) == 2
-    assert "| expert | n/a | n/a | n/a | n/a | n/a | n/a |" in hc and "halfcheetah_meta.json missing" in hc
-    assert "| gail (1/2 seeds) | 1234.5 ± 0.0 | 1334.5 ± 0.0 | 0.25 ± 0.00 | 0.35 ± 0.00 | 10 ± 0 | 4096 |" in hc
-    assert "- FAILED: gail seed 1 (exit 3): error: halted at iteration 4" in hc
-    assert "| expert | n/a | 4000.0 ± 10.0 | n/a | 1.00 ± 0.00 | n/a | n/a |" in ant
-    assert "| airl(s) | 15.0 ± 5.0 | 115.0 ± 5.0 | 0.50 ± 0.00 | 0.60 ± 0.00 | 15 ± 5 | 4096 |" in ant
-    assert "random policy -100.0 ± 5.0" in ant and "FAILED" not in ant
-
-
-def test_progress_line():
-    ok = t2.progress_line("ant", "bc", 3, {"normalized_return": 0.12345}, None, 61.6)
-    assert ok == "ant bc seed 3: normalized_return=0.123 (62 s)"
-    bad = t2.progress_line("ant", "bc", 3, None, {"returncode": 2, "stderr_tail": ["x", "error: y"]}, 5.0)
-    assert bad == "ant bc seed 3: FAILED (exit 2) error: y (5 s)"
-
-
-def test_run_one_records_failure_and_reads_summary(tmp_path):
-    import sys
-    rdir = tmp_path / "run"
-    rdir.mkdir()
-    (rdir / "summary.json").write_text("{\"stale\": 1}")
-    code = "import sys; print('line1', file=sys.stderr); print('error: bad', file=sys.stderr); sys.exit(2)"
-    summary, failure, _ = t2.run_one([sys.executable, "-c", code], rdir)
-    assert summary is None and failure["returncode"] == 2 and failure["stderr_tail"] == ["line1", "error: bad"]
-    assert not (rdir / "summary.json").exists()  # the stale summary was removed, not read back
-    write = f"import json; open({str(rdir / 'summary.json')!r}, 'w').write(json.dumps({{'normalized_return': 0.5}}))"
-    summary, failure, _ = t2.run_one([sys.executable, "-c", write], rdir)
-    assert failure is None and summary == {"normalized_return": 0.5}
-    summary, failure, _ = t2.run_one([sys.executable, "-c", "pass"], rdir)  # exit 0 without a summary
-    assert summary is None and failure["returncode"] == 0 and "no readable summary.json" in failure["stderr_tail"][-1]
-
-
-def test_learning_curves_over_env_steps(tmp_path, monkeypatch):
-    drawn = {}
-    monkeypatch.setattr("mairl_jax.plots.seed_band", lambda curves, xs, path, ylabel="": drawn.update(
-        curves=curves, xs=xs, ylabel=ylabel) or path)
-    for algo, ri, steps, seed in (("gail", "s", (100, 200), 0), ("gail", "s", (100, 200), 1), ("bc", "s", (0, 0), 0)):
-        rdir = t2.run_dir(tmp_path, "ant", algo, ri, seed)
-        rdir.mkdir(parents=True)
-        (rdir / "summary.json").write_text(json.dumps({"expert_return": 10.0, "random_return": 0.0,
-                                                       "normalized_return": 0.9}))
-        rows = [{"iteration": i, "env_steps": st, "return_mean": 2.0 * (i + 1) + seed} for i, st in enumerate(steps)]
-        (rdir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
-    t2.learning_curves("ant", [("gail", "s"), ("bc", "s"), ("mgail", "s")], [0, 1], tmp_path, tmp_path / "c.png", 5)
-    assert drawn["xs"].tolist() == [0.0, 50.0, 100.0, 150.0, 200.0] and "env steps" in drawn["ylabel"]
-    assert set(drawn["curves"]) == {"gail", "bc (no env steps: final)"}
-    gail = drawn["curves"]["gail"]
-    assert np.isnan(gail[:, :2]).all()
-    np.testing.assert_allclose(gail[:, 2:], [[0.2, 0.3, 0.4], [0.3, 0.4, 0.5]])
-    assert drawn["curves"]["bc (no env steps: final)"].tolist() == [[0.9] * 5]  # the final evaluation
+# ------------------------------------------------------------------------------------------ one real quick run
+def test_quick_bc_run(tmp_path):
+    """--quick (tiny preset) BC on halfcheetah, 1 seed, shortened to 1000 iterations (about 1 min here)."""
+    out = tmp_path / "out" / "table2.json"
+    t0 = time.time()
+    code = t2.main(["--quick", "--envs", "halfcheetah", "--only", "bc", "--seeds", "1", "--iterations", "1000",
+                    "--runs-dir", str(tmp_path / "runs"), "--out", str(out)])
+    assert code == 0, out
+    doc = json.loads(out.read_text())
+    bc = [r for r in doc["records"] if r["key"] == "bc"][0]
+    assert bc["seeds"] == [0] and bc["preset"] == "tiny" and bc["device"].startswith("cpu")
+    assert bc["final"]["normalized_return"]["n"] == 1 and bc["curves"]["0"]["env_steps"][-1] == 0
+    prov = json.loads((t2.run_dir(tmp_path / "runs", "halfcheetah", "bc", "s", 0) / t2.PROVENANCE).read_text())
+    assert prov["device"] == bc["device"] and "--preset tiny" in prov["command"]
+    assert "QUICK" in out.with_suffix(".md").read_text() and time.time() - t0 < 180
