@@ -47,6 +47,14 @@ Outputs (--out, default docs/results/table2.json, and .md / .png beside it):
     than theirs. Computed for the paper's MAIRL(s,a) (`verdict`) and for mairl_ours (`verdicts`).
   - table2.png: normalized return over env steps and over wall clock, sampled and mean action, per env (mean over
     seeds, min-max band).
+Producing the table (5 seeds, both envs, 100 runs):
+    CPU:  python -m experiments.table2_mujoco --seeds 5 --max-minutes 20 --parallel 2 --step-budget 2000000
+    GPU:  python -m experiments.table2_mujoco --seeds 5 --preset gpu --max-minutes 20 --step-budget 2000000
+          (one GPU: --parallel 1, or --parallel 2 with XLA_PYTHON_CLIENT_MEM_FRACTION=0.45: each run otherwise
+          preallocates 75 % of the card); then, with RUNS brought back, the same command plus `--reuse` assembles
+          the table wherever it is run (the rows keep the GPU's device string). CPU: about 17 h (100 runs of 20
+          minutes, two at a time).
+
 A failed run is recorded under its row's `failed` (return code, last stderr lines) and the others go on; the exit
 code is 1 if any run failed. `--plot-only` only redraws table2.png from --runs-dir; `--dry-run` prints every
 command and exits.

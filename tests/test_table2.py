@@ -225,6 +225,9 @@ def test_reuse_assembles_the_table_from_runs_made_elsewhere(tmp_path, monkeypatc
                  "| expert | - | - | n/a | n/a | 1.00 | - |", "- MAIRL(s,a) (`mairl_sa`): `python -m mairl_jax.cli"):
         assert text in md, text
     assert "reused" in capsys.readouterr().out
+    redraw = tmp_path / "redraw" / "table2.json"  # --plot-only: the figure alone, from the run dirs
+    assert t2.main([*argv, "--plot-only", "--out", str(redraw)]) == 0
+    assert [p.name for p in redraw.parent.iterdir()] == ["table2.png"]
 
 
 # ------------------------------------------------------------------------------------------ one real quick run
