@@ -72,8 +72,8 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.tables import (EXPERTS, RESULTS, ROOT, fmt_ci, git_commit, probe_device, run_dir, run_one,  # noqa: F401
-                                seed_stats)
+from experiments.tables import (EXPERTS, RESULTS, ROOT, fmt_ci, git_commit, parent_on_cpu, probe_device,  # noqa: F401
+                                run_dir, run_one, seed_stats)
 from experiments.tables import fmt as _fmt  # noqa: F401  (table3_ur5 and tests use these names here)
 from experiments.tables import rel as _rel
 from experiments.tables import stat as _stat  # noqa: F401
@@ -175,7 +175,7 @@ def reusable(env: str, row: Row, seed, rdir: Path, args) -> bool:
 
     if not ((rdir / "summary.json").is_file() and (rdir / "config.json").is_file()):
         return False
-    cfg = effective_config(env, row, args, seed, str(rdir))
+    cfg = dataclasses.replace(effective_config(env, row, args), seed=int(seed), run_dir=str(rdir))
     try:
         return check_config(rdir, run_record(cfg), missing_as=config_defaults()) == {}
     except ConfigMismatchError:
@@ -692,6 +692,7 @@ def write_outputs(records: list[dict], efficiency: dict, env_budgets: dict, args
 
 def main(argv=None) -> int:
     """Entry point; returns 0, or 1 if any run failed."""
+    parent_on_cpu()  # labels and --reuse parse configs here; the accelerator stays free for the runs
     args = parse_args(argv)
     if args.plot_only:
         args.preset = args.preset or "cpu"  # labels only; the curves come from the run dirs

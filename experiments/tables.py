@@ -8,6 +8,7 @@ seeds (mean and std, a 95 % bootstrap CI of the mean, the interquartile mean).
     iqm(x)               interquartile mean (rliable's: scipy.stats.trim_mean(x, 0.25), implemented here)
     seed_stats(x)        {mean, std, ci95, iqm, n} of the values over seeds
     run_one(cmd, rdir)   one CLI process; (summary, failure, seconds)
+    parent_on_cpu()      this process's own JAX on the CPU, its runs' environment unchanged
     probe_device()       {backend, device} of this machine from a child process (the parent never holds an
                          accelerator its runs need)
 """
@@ -91,9 +92,29 @@ def fmt_ci(s, digits=2) -> str:
     return f"{s['mean']:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
+# Variables this process changed for itself only: {name: the value its children get (None: unset)}.
+_CHILD_ENV: dict[str, str | None] = {}
+
+
+def parent_on_cpu() -> None:
+    """Makes this process's own JAX (parsing configs for labels and --reuse: cli.parse initialises a backend)
+    run on the CPU while the runs it starts see the environment as it was: a parent holding the accelerator would
+    preallocate most of its memory under its runs. Call before anything imports jax; a no-op after."""
+    if "jax" in sys.modules or "JAX_PLATFORMS" in _CHILD_ENV:
+        return
+    _CHILD_ENV["JAX_PLATFORMS"] = os.environ.get("JAX_PLATFORMS")
+    os.environ["JAX_PLATFORMS"] = "cpu"
+
+
 def child_env() -> dict:
-    """The environment of a run: ours, with the repository on PYTHONPATH."""
-    return {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    """The environment of a run: ours as it was before parent_on_cpu, with the repository on PYTHONPATH."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    for key, value in _CHILD_ENV.items():
+        if value is None:
+            env.pop(key, None)
+        else:
+            env[key] = value
+    return env
 
 
 def run_dir(runs_dir, env: str, algo: str, reward_input: str, seed) -> Path:

@@ -245,3 +245,15 @@ def test_quick_bc_run(tmp_path):
     prov = json.loads((t2.run_dir(tmp_path / "runs", "halfcheetah", "bc", "s", 0) / t2.PROVENANCE).read_text())
     assert prov["device"] == bc["device"] and "--preset tiny" in prov["command"]
     assert "QUICK" in out.with_suffix(".md").read_text() and time.time() - t0 < 180
+
+
+def test_children_get_the_environment_the_parent_had(monkeypatch):
+    """parent_on_cpu puts this process's JAX on the CPU; the runs' environment is what it was before."""
+    monkeypatch.setattr(tables, "_CHILD_ENV", {"JAX_PLATFORMS": None})
+    monkeypatch.setenv("JAX_PLATFORMS", "cpu")
+    env = tables.child_env()
+    assert "JAX_PLATFORMS" not in env and str(tables.ROOT) in env["PYTHONPATH"]
+    monkeypatch.setattr(tables, "_CHILD_ENV", {"JAX_PLATFORMS": "cuda"})
+    assert tables.child_env()["JAX_PLATFORMS"] == "cuda"
+    tables.parent_on_cpu()  # jax is imported in this process: nothing changes
+    assert tables._CHILD_ENV == {"JAX_PLATFORMS": "cuda"}
