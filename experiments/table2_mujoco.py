@@ -276,25 +276,27 @@ def first_reach(seed_rows: list[list[dict]], key: str, target: float = TARGET) -
     return {"reached": False, "env_steps": None, "wall_s": None, "value": best, "horizon": int(horizon)}
 
 
-def claim_verdict(reach: dict, claimant: str, comparators=COMPARATORS) -> tuple[str, str]:
+def claim_verdict(reach: dict, claimant: str, comparators=COMPARATORS, names=None) -> tuple[str, str]:
     """(verdict, why) of "claimant reaches the target in fewer env steps than every comparator": reach maps row keys
     to first_reach results. 'not reached' (the claimant never does), 'false' (a comparator reaches it in as few or
     fewer), 'undetermined' (a comparator missing, or stopped short of the claimant's env steps without reaching it),
-    else 'true'."""
+    else 'true'. names: {row key: label} for the explanation."""
+    n = lambda k: (names or {}).get(k, k)
     mine = reach.get(claimant)
     if mine is None or not mine["reached"]:
-        return "not reached", f"{claimant} does not reach it"
+        return "not reached", f"{n(claimant)} does not reach it"
     steps, short = mine["env_steps"], []
     for c in comparators:
         other = reach.get(c)
         if other is not None and other["reached"] and other["env_steps"] <= steps:
-            return "false", f"{c} reaches it at {other['env_steps']} env steps, {claimant} at {steps}"
+            return "false", f"{n(c)} reaches it at {other['env_steps']} env steps, {n(claimant)} at {steps}"
         if other is None or (not other["reached"] and (other["horizon"] or 0) < steps):
             short.append(c)
     if short:
-        return "undetermined", (f"{', '.join(short)} not run or stopped before {steps} env steps without reaching it")
-    return "true", f"{claimant} at {steps} env steps; " + ", ".join(
-        f"{c} at {reach[c]['env_steps']}" if reach[c]["reached"] else f"{c} not within {reach[c]['horizon']}"
+        return "undetermined", (f"{', '.join(map(n, short))} not run or stopped before {steps} env steps without "
+                                "reaching it")
+    return "true", f"{n(claimant)} at {steps} env steps; " + ", ".join(
+        f"{n(c)} at {reach[c]['env_steps']}" if reach[c]["reached"] else f"{n(c)} not within {reach[c]['horizon']}"
         for c in comparators)
 
 
@@ -321,7 +323,7 @@ def sample_efficiency(env_runs: dict, labels: dict, target: float = TARGET) -> d
         claim = f"{labels[claimant]} reaches {target:g} in fewer env steps than {names(COMPARATORS)}"
         verdict = {"claim": claim}
         for kind, field in CURVE.items():
-            verdict[kind], verdict[f"{kind}_why"] = claim_verdict(reach[kind], claimant)
+            verdict[kind], verdict[f"{kind}_why"] = claim_verdict(reach[kind], claimant, names=labels)
             mine = final_score(env_runs.get(claimant, []), field)
             theirs = {labels.get(c, c): final_score(env_runs.get(c, []), field) for c in COMPARATORS}
             known = mine is not None and all(v is not None for v in theirs.values())
@@ -529,8 +531,9 @@ def env_markdown(env: str, records: list[dict], eff: dict, budget: dict, meta: d
             fin = v[f"{kind}_final"]
             theirs = ", ".join(f"{k} {'n/a' if x is None else f'{x:.2f}'}" for k, x in fin["theirs"].items())
             mine = "n/a" if fin["mine"] is None else f"{fin['mine']:.2f}"
-            out.append(f"  - final score not lower ({kind.replace('_', ' ')}, last evaluation): "
-                       f"**{fin['not_lower']}** ({mine} vs {theirs})")
+            word = {True: "true", False: "false", None: "n/a"}[fin["not_lower"]]
+            out.append(f"  - final score not lower ({kind.replace('_', ' ')}, last evaluation): **{word}** ({mine} vs "
+                       f"{theirs})")
     out += ["", "### Rows", ""]
     for r in records:
         if "seeds" not in r:

@@ -142,7 +142,7 @@ def test_sample_efficiency_verdicts():
     # false: GAIL reaches 0.8 at the same env steps as MAIRL; its final score is higher too
     out = t2.sample_efficiency({"mairl_sa": [fast], "airl_sa": [slow], "gail": [_rows([100, 200], [0.3, 0.95])]},
                                LABELS)
-    assert out["verdict"]["sampled"] == "false" and "gail reaches it at 200" in out["verdict"]["sampled_why"]
+    assert out["verdict"]["sampled"] == "false" and "GAIL reaches it at 200 env steps, MAIRL(s,a) at 200" in out["verdict"]["sampled_why"]
     assert out["verdict"]["sampled_final"] == {"mine": 0.9, "theirs": {"AIRL(s,a)": 0.81, "GAIL": 0.95},
                                                "not_lower": False}
     # not reached: MAIRL never gets there
@@ -222,6 +222,7 @@ def test_reuse_assembles_the_table_from_runs_made_elsewhere(tmp_path, monkeypatc
                  "MAIRL(s,a) + D-weighted BC (w=1), D frozen at init (control)", "### At an equal env-step budget: "
                  "2,400 env steps", "### At an equal wall-clock budget: 90 s",
                  "**MAIRL(s,a) reaches 0.8 in fewer env steps than AIRL(s,a) and GAIL**: sampled policy **false**",
+                 "  - final score not lower (sampled, last evaluation): **true** (0.92 vs AIRL(s,a) 0.82, GAIL 0.57)",
                  "| expert | - | - | n/a | n/a | 1.00 | - |", "- MAIRL(s,a) (`mairl_sa`): `python -m mairl_jax.cli"):
         assert text in md, text
     assert "reused" in capsys.readouterr().out
