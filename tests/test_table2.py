@@ -258,3 +258,14 @@ def test_children_get_the_environment_the_parent_had(monkeypatch):
     assert tables.child_env()["JAX_PLATFORMS"] == "cuda"
     tables.parent_on_cpu()  # jax is imported in this process: nothing changes
     assert tables._CHILD_ENV == {"JAX_PLATFORMS": "cuda"}
+
+
+def test_budgets():
+    runs = {"bc": [_rows([0, 0], [0.5, 0.6], wall=1.0)], "airl_sa": [_rows([100, 200, 300], [0.1, 0.2, 0.3], wall=50.0)],
+            "gail": [_rows([100, 250], [0.1, 0.2], wall=40.0), _rows([100, 200], [0.1, 0.2], wall=30.0)]}
+    args = t2.parse_args(["--envs", "ant"])
+    b = t2.budgets(runs, args)  # BC (no env steps) sets neither budget
+    assert (b["env_steps"], b["wall_s"]) == (200, 60.0) and "every run with env interaction" in b["env_steps_from"]
+    b = t2.budgets(runs, t2.parse_args(["--max-minutes", "2", "--step-budget", "150"]))
+    assert (b["env_steps"], b["wall_s"], b["env_steps_from"]) == (150, 120.0, "--step-budget")
+    assert t2.budgets(runs, t2.parse_args(["--max-minutes", "2", "--wall-budget", "7"]))["wall_s"] == 7
