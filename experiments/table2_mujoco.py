@@ -167,6 +167,21 @@ def row_label(env: str, row: Row, args) -> tuple[str, str]:
     return variants.label(cfg), variants.describe(cfg)
 
 
+def preflight(args) -> list[str]:
+    """One line per (env, row) whose config the CLI would refuse (validate.check_config), so that a dry run says
+    so before hours of the other rows; those runs fail at once and are recorded as failed."""
+    from mairl_jax import validate
+
+    lines = []
+    for env in args.envs:
+        for row in args.rows:
+            try:
+                validate.check_config(effective_config(env, row, args))
+            except ValueError as err:
+                lines.append(f"warning: {env} {row.key}: the CLI refuses this row's config: {err}")
+    return lines
+
+
 # ---------------------------------------------------------------------------------------------------- the runs
 def reusable(env: str, row: Row, seed, rdir: Path, args) -> bool:
     """--reuse's test: rdir holds summary.json and a config.json equal to what the run's command gives (where the
@@ -703,6 +718,8 @@ def main(argv=None) -> int:
         return 0
     if not args.dry_run or args.preset is None:  # a dry run with --preset needs no device
         resolve_preset(args)
+    for line in preflight(args):
+        print(line, file=sys.stderr)
     if args.dry_run:
         print("\n".join(shlex.join(job[-1]) for job in plan(args)))
         return 0

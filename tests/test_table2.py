@@ -87,6 +87,19 @@ def test_dry_run_prints_every_command(capsys, tmp_path):
     assert ("airl", "s,a", str(tmp_path / "halfcheetah" / "airl-sa-s0")) in rows
 
 
+def test_dry_run_warns_of_a_refused_row(capsys, monkeypatch):
+    from mairl_jax import validate
+
+    def check(cfg):
+        if cfg.algo == "gail":
+            raise ValueError("--disc.foo 1: no")
+    monkeypatch.setattr(validate, "check_config", check)
+    assert t2.main(["--dry-run", "--envs", "ant", "--only", "gail,bc", "--seeds", "2", "--preset", "cpu"]) == 0
+    out = capsys.readouterr()
+    assert out.err.strip() == "warning: ant gail: the CLI refuses this row's config: --disc.foo 1: no"
+    assert len(out.out.strip().splitlines()) == 4
+
+
 def test_dry_run_only_and_refusals(capsys):
     assert t2.main(["--dry-run", "--envs", "ant", "--only", "gail,mairl", "--seeds", "1", "--preset", "gpu"]) == 0
     cmds = [shlex.split(line) for line in capsys.readouterr().out.strip().splitlines()]
