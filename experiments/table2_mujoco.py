@@ -55,6 +55,8 @@ Producing the table (5 seeds, both envs, 100 runs):
           the table wherever it is run (the rows keep the GPU's device string). CPU: about 17 h (100 runs of 20
           minutes, two at a time).
 
+Every row's config is first checked as the CLI checks it (validate.check_config): a row it refuses is a warning on
+stderr, dry run included (mairl_control's `--disc.lr 0` while validate wants disc.lr > 0).
 A failed run is recorded under its row's `failed` (return code, last stderr lines) and the others go on; the exit
 code is 1 if any run failed. `--plot-only` only redraws table2.png from --runs-dir; `--dry-run` prints every
 command and exits.
