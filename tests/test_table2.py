@@ -4,7 +4,6 @@ labels, the sample-efficiency verdict from synthetic metrics rows, the table ass
 import dataclasses
 import json
 import shlex
-import time
 
 import numpy as np
 import pytest
@@ -248,7 +247,6 @@ def test_reuse_assembles_the_table_from_runs_made_elsewhere(tmp_path, monkeypatc
 def test_quick_bc_run(tmp_path):
     """--quick (tiny preset) BC on halfcheetah, 1 seed, shortened to 1000 iterations (about 1 min here)."""
     out = tmp_path / "out" / "table2.json"
-    t0 = time.time()
     code = t2.main(["--quick", "--envs", "halfcheetah", "--only", "bc", "--seeds", "1", "--iterations", "1000",
                     "--runs-dir", str(tmp_path / "runs"), "--out", str(out)])
     assert code == 0, out
@@ -258,7 +256,7 @@ def test_quick_bc_run(tmp_path):
     assert bc["final"]["normalized_return"]["n"] == 1 and bc["curves"]["0"]["env_steps"][-1] == 0
     prov = json.loads((t2.run_dir(tmp_path / "runs", "halfcheetah", "bc", "s", 0) / t2.PROVENANCE).read_text())
     assert prov["device"] == bc["device"] and "--preset tiny" in prov["command"]
-    assert "QUICK" in out.with_suffix(".md").read_text() and time.time() - t0 < 180
+    assert "QUICK" in out.with_suffix(".md").read_text()  # no wall-clock assert (tests/test_no_timing.py)
 
 
 def test_children_get_the_environment_the_parent_had(monkeypatch):
