@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.base import Env
+from envs.gridworld import tabular_act_fn  # noqa: F401  (re-exported: the baselines score tabular policies)
 from mairl_jax import metrics as M
 
 
@@ -95,12 +96,6 @@ def random_act_fn(spec) -> Callable:
     if spec.discrete:
         return lambda obs, k: jax.nn.one_hot(jax.random.randint(k, obs.shape[:1], 0, spec.act_dim), spec.act_dim)
     return lambda obs, k: jax.random.uniform(k, (obs.shape[0], spec.act_dim), minval=-1.0, maxval=1.0)
-
-
-def tabular_act_fn(pi: np.ndarray) -> Callable:
-    """act_fn sampling from a tabular policy pi [S, A] over one-hot observations."""
-    logits = jnp.log(jnp.asarray(pi) + 1e-30)
-    return lambda obs, k: jax.nn.one_hot(jax.random.categorical(k, obs @ logits), pi.shape[1])
 
 
 def learned_state_reward(disc, disc_params, norm, num_states: int, num_actions: int) -> np.ndarray:

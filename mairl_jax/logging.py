@@ -75,15 +75,19 @@ class Progress:
     """One console line per chunk: iteration, iterations/s and ETA (training time: compile excluded), the wall
     time so far with the compile seconds apart, and the diagnostics of PROGRESS_KEYS."""
 
-    def __init__(self, total: int, start: int, stream=None, compile_s: float = 0.0):
-        """stream: where lines go (None = the sys.stdout current at each print, so capture and redirection work).
-        compile_s: seconds spent compiling (set by the loop once the chunk is compiled)."""
-        self.total, self.start, self.t0, self.stream, self.compile_s = total, start, time.time(), stream, compile_s
+    def __init__(self, total: int, start: int, stream=None):
+        """stream: where lines go (None = the sys.stdout current at each print, so capture and redirection work)."""
+        self.total, self.start, self.t0, self.stream = total, start, time.time(), stream
+        self.compile_s, self.t_train = 0.0, self.t0
+
+    def compiled(self, compile_s: float) -> None:
+        """The chunk is compiled (compile_s seconds): training time counts from now."""
+        self.compile_s, self.t_train = compile_s, time.time()
 
     def update(self, iteration: int, row: dict) -> None:
         """row: a metrics row (the keys of PROGRESS_KEYS that it has are printed)."""
-        done, wall = iteration - self.start, time.time() - self.t0
-        rate = done / max(wall - self.compile_s, 1e-9)
+        done, now = iteration - self.start, time.time()
+        wall, rate = now - self.t0, done / max(now - self.t_train, 1e-9)
         eta = (self.total - iteration) / rate if rate > 0 else math.inf
         shown = " ".join(f"{name}={row[k]:.3g}" for k, name in PROGRESS_KEYS.items()
                          if isinstance(row.get(k), (int, float)))

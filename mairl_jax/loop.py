@@ -16,6 +16,7 @@ Like brax's `train(..., progress_fn)` the loop owns the schedule and calls back 
 """
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import dataclasses
 import json
@@ -286,13 +287,18 @@ def train(cfg: Config, env, demos, harness: Harness) -> dict:
     check_schedule(cfg)
     clock0 = time.time()
     key_init, key_eval = jax.random.split(jax.random.PRNGKey(cfg.seed))
+    # The chunk compiles in a thread (for the state's shapes) while init compiles and runs: XLA releases the
+    # GIL, so on a many-core host a cold start's first chunk comes one compile sooner.
+    pool = concurrent.futures.ThreadPoolExecutor(1)
+    compiling = pool.submit(harness.compiled_chunk, jax.eval_shape(harness.init, key_init))
     # jit (inside harness.init): op-by-op MJX resets of N envs take over a minute on a CPU
     state, store, sink, wall0 = resume(cfg, harness.init(key_init))
     # the stream is looked up now: Progress's default is the sys.stdout of import time (not a later redirection)
     eval_env, progress = harness.scoring_env(env), Progress(t.iterations, int(state.iteration), sys.stdout)
 
     def prepare(state):
-        step, progress.compile_s = harness.compiled_chunk(state)
+        step, compile_s = compiling.result()
+        progress.compiled(compile_s)
         return step
 
     def on_chunk(state, m, it, elapsed):
@@ -311,6 +317,7 @@ def train(cfg: Config, env, demos, harness: Harness) -> dict:
                          lambda it, s, score: save_checkpoint(store, it, s, score), compiling_message(cfg), clock0)
         return finalize(cfg, env, demos, state, harness, sink.rows, key_eval, compile_s=progress.compile_s)
     finally:
+        pool.shutdown(wait=False)
         store.close()
         sink.close()
 

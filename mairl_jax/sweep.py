@@ -182,7 +182,8 @@ def run_point(args: SweepArgs, point: GridPoint) -> dict | None:
     progress = Progress(t.iterations, start_it, sys.stdout)
 
     def prepare(state):
-        step, progress.compile_s = program.compiled_step(state)
+        step, compile_s = program.compiled_step(state)
+        progress.compiled(compile_s)
         return step
     with_reward = loop.recovers_reward(env, harness)
 

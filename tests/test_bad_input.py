@@ -104,7 +104,7 @@ CASES = [
     Case("eval-episodes-zero", ("--train.eval-episodes", "0"), 2, f"--train.eval-episodes 0: {MUST_BE_POSITIVE}"),
     Case("gamma-above-one", ("--train.gamma", "1.5"), 2, "--train.gamma 1.5: must be a number in (0, 1]"),
     Case("buffer-below-num-envs", ("--train.buffer-size", "8"), 2, "--train.buffer-size 8: must be >= --train.num-envs (16)"),
-    Case("preset-unknown", ("--preset", "foo"), 2, "--preset foo: must be one of paper, tiny, cpu"),
+    Case("preset-unknown", ("--preset", "foo"), 2, "--preset foo: must be one of paper, ours, cpu, gpu, tiny"),
     Case("env-unknown", ("--env", "foo"), 2, "--env foo: must be one of "),
     Case("reward-map-on-halfcheetah", ("--env", "halfcheetah", "--reward-map", "{tmp}/map.npy"), 2,
          "this env (halfcheetah) has no reward map (envs that take one: gridworld)"),
