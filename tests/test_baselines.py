@@ -23,7 +23,7 @@ from mairl_jax.inputs import expert_demos, make_env
 
 SUMMARY_KEYS = {"env", "algo", "reward_input", "seed", "iterations", "env_steps", "wall_s", "return_mean",
                 "return_std", "return_mean_action", "expert_return", "random_return", "normalized_return",
-                "normalized_return_mean_action", "state_digest", "demos_digest"}
+                "normalized_return_mean_action", "state_digest", "demos_digest", "compile_s"}
 
 
 @pytest.fixture(scope="module")
