@@ -26,6 +26,8 @@ import dataclasses
 
 import numpy as np
 
+from envs.base import Episodes
+
 FORMAT_VERSION = 1
 KEYS = ("format_version", "env", "ep_len", "obs", "act", "rew", "terminated")
 
@@ -52,8 +54,9 @@ def episode_starts(lengths: np.ndarray) -> np.ndarray:
 
 
 @dataclasses.dataclass(frozen=True, eq=False)  # eq=False: == on numpy fields would be ambiguous
-class Demonstrations:
-    """Expert episodes as numpy arrays, laid out exactly as in the file (see the module docstring).
+class Demonstrations(Episodes):
+    """Expert episodes as numpy arrays, laid out exactly as in the file (see the module docstring): the fields,
+    counts and returns of envs.base.Episodes, validated (demo_checks; ep_len each >= 1).
 
     env: env name.
     obs: float32 [sum(ep_len) + E, obs_dim], s_0..s_L of each episode, concatenated.
@@ -62,23 +65,6 @@ class Demonstrations:
     ep_len: int64 [E], each >= 1.
     terminated: bool [E].
     """
-
-    env: str
-    obs: np.ndarray
-    act: np.ndarray
-    rew: np.ndarray
-    ep_len: np.ndarray
-    terminated: np.ndarray
-
-    @property
-    def num_episodes(self) -> int:
-        """E."""
-        return int(self.ep_len.shape[0])
-
-    @property
-    def num_steps(self) -> int:
-        """sum(ep_len): the number of transitions."""
-        return int(self.ep_len.sum())
 
     @property
     def obs_dim(self) -> int:
@@ -96,9 +82,6 @@ class Demonstrations:
         steps = int(self.ep_len[i])
         return self.obs[o0 : o0 + steps + 1], self.act[a0 : a0 + steps], self.rew[a0 : a0 + steps]
 
-    def returns(self) -> np.ndarray:
-        """[E] float64: undiscounted sum of rew over each episode."""
-        return np.add.reduceat(self.rew.astype(np.float64), episode_starts(self.ep_len))
 
 
 def to_raw(demos: Demonstrations) -> dict:
