@@ -176,9 +176,9 @@ def make_recorder(env, make_policy, episodes: int):
     return jax.jit(rollout)
 
 
-def split_episodes(rec) -> tuple[list, list]:
-    """Per-step records [T, E, ...] -> each env's FIRST episode (up to its first term/trunc) as
-    (obs [L+1, do], act [L, da], rew [L], terminated) float32 numpy, plus env 0's per-step x states."""
+def first_episodes(rec) -> list:
+    """Per-step records [T, E, ...] (obs, next_obs, act, rew, term, done) -> each env's FIRST episode (up to its
+    first term/trunc) as (obs [L+1, do], act [L, da], rew [L], terminated) float32 numpy."""
     rec = jax.device_get(rec)
     steps, episodes = rec["done"].shape
     eps = []
@@ -186,12 +186,15 @@ def split_episodes(rec) -> tuple[list, list]:
         done = np.nonzero(rec["done"][:, e] > 0)[0]
         length = int(done[0]) + 1 if done.size else steps
         obs = np.concatenate([rec["obs"][:length, e], rec["next_obs"][length - 1:length, e]], 0)
-        eps.append((
-            obs.astype(np.float32),
-            rec["act"][:length, e].astype(np.float32),
-            rec["rew"][:length, e].astype(np.float32),
-            bool(rec["term"][length - 1, e] > 0),
-        ))
+        eps.append((obs.astype(np.float32), rec["act"][:length, e].astype(np.float32),
+                    rec["rew"][:length, e].astype(np.float32), bool(rec["term"][length - 1, e] > 0)))
+    return eps
+
+
+def split_episodes(rec) -> tuple[list, list]:
+    """first_episodes of the records, plus env 0's per-step x states."""
+    rec = jax.device_get(rec)
+    eps = first_episodes(rec)
     first_len = eps[0][1].shape[0]
     xs = [SimpleNamespace(x=jax.tree_util.tree_map(lambda a, t=t: a[t], rec["x0"])) for t in range(first_len)]
     return eps, xs

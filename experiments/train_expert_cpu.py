@@ -401,19 +401,10 @@ def restore(blob: dict, env) -> Expert:
 # Recording a pure-JAX env (brax envs use experiments.train_expert.record_demos on MJX)
 # ==================================================================================================
 def _first_episodes(rec) -> list:
-    """Per-step records [T, E, ...] -> each env's FIRST episode (obs [L+1], act [L], rew [L], terminated)."""
-    import jax
+    """Per-step records [T, E, ...] -> each env's FIRST episode (experiments.train_expert.first_episodes)."""
+    from experiments.train_expert import first_episodes
 
-    rec = jax.device_get(rec)
-    steps, episodes = rec["done"].shape
-    eps = []
-    for e in range(episodes):
-        done = np.nonzero(rec["done"][:, e] > 0)[0]
-        length = int(done[0]) + 1 if done.size else steps
-        obs = np.concatenate([rec["obs"][:length, e], rec["next_obs"][length - 1:length, e]], 0)
-        eps.append((obs.astype(np.float32), rec["act"][:length, e].astype(np.float32),
-                    rec["rew"][:length, e].astype(np.float32), bool(rec["term"][length - 1, e] > 0)))
-    return eps
+    return first_episodes(rec)
 
 
 def record_jax_env(env_name: str, env, expert: Expert, episodes: int, args) -> dict:
