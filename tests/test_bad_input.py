@@ -19,6 +19,7 @@ from mairl_jax import cli, data, sweep, validate
 from mairl_jax import runner as runner_module
 from mairl_jax.baselines import dispatch
 from mairl_jax.config import Config, preset_config, to_dict
+from _fs import tree
 
 registry.names()  # import the env modules now
 BASE = ["--preset", "tiny", "--env", "gridworld"]
@@ -128,14 +129,6 @@ CASES = [
 ]
 
 
-def _tree(root: Path) -> dict[str, bytes | None]:
-    """Every path under root with its bytes (None for a directory) and mode: what 'nothing written' compares."""
-    out = {}
-    for base, dirs, files in os.walk(root):
-        for name in dirs + files:
-            p = Path(base) / name
-            out[str(p.relative_to(root))] = (None if p.is_dir() else p.read_bytes(), p.stat().st_mode)
-    return out
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
@@ -148,7 +141,7 @@ def test_bad_input_is_one_line_with_its_exit_code_and_writes_nothing(case, tmp_p
         monkeypatch.setattr(os, "access", lambda p, mode, **kw: False if os.fspath(p) == ro else real(p, mode, **kw))
     if case.patch is not None:
         case.patch(monkeypatch)
-    before = _tree(tmp_path)
+    before = tree(tmp_path)
     capsys.readouterr()
     jitted = []  # every case fails before anything is jitted (so nothing is compiled or trained)
     real_jit = jax.jit
@@ -164,7 +157,7 @@ def test_bad_input_is_one_line_with_its_exit_code_and_writes_nothing(case, tmp_p
     assert len(lines) == 1, out.err
     assert case.message in lines[0], lines[0]
     assert lines[0].startswith("error: " if case.code != 130 else "interrupted")
-    assert _tree(tmp_path) == before  # nothing written: a fresh run dir is not left behind, an old one is unchanged
+    assert tree(tmp_path) == before  # nothing written: a fresh run dir is not left behind, an old one is unchanged
     assert not jitted, f"jitted {jitted}: did it compile or train?"
 
 

@@ -25,6 +25,7 @@ from envs import registry
 from mairl_jax import cli, memory, sweep
 from mairl_jax import runner as runner_module
 from mairl_jax.rundir import run_record, write_config
+from _fs import tree
 
 registry.names()
 BASE = ["--preset", "tiny", "--env", "gridworld"]
@@ -199,14 +200,6 @@ CASES = [
 ]
 
 
-def _tree(root: Path) -> dict[str, tuple]:
-    """Every path under root with its bytes (None for a directory) and mode."""
-    out = {}
-    for base, dirs, files in os.walk(root):
-        for name in dirs + files:
-            p = Path(base) / name
-            out[str(p.relative_to(root))] = (None if p.is_dir() else p.read_bytes(), p.stat().st_mode)
-    return out
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
@@ -220,7 +213,7 @@ def test_user_case_is_one_line_with_its_exit_code_and_leaves_the_run_as_it_was(c
     jitted = []
     real_jit = jax.jit
     monkeypatch.setattr(jax, "jit", lambda *a, **k: jitted.append(a[:1]) or real_jit(*a, **k))
-    before = _tree(tmp_path)
+    before = tree(tmp_path)
     capsys.readouterr()
     try:
         code = (sweep.main if case.entry == "sweep" else cli.main)(case.argv(tmp_path))
@@ -237,7 +230,7 @@ def test_user_case_is_one_line_with_its_exit_code_and_leaves_the_run_as_it_was(c
         assert out.err == ""
     assert case.stdout_has in out.out, out.out
     assert not jitted, f"jitted {jitted}: did it compile or train?"
-    assert _tree(tmp_path) == before  # nothing left behind; config.json as it was
+    assert tree(tmp_path) == before  # nothing left behind; config.json as it was
 
 
 def test_a_refused_second_run_leaves_the_first_ones_new_files_alone(tmp_path, capsys, monkeypatch, request):
