@@ -91,12 +91,6 @@ class Harness:
             cache[key] = (env, jax.jit(make()))  # env kept alive so that id(env) stays unique
         return cache[key][1]
 
-    def returns(self, env, state, key, episodes: int, deterministic: bool):
-        """evaluate.episode_returns [episodes] of the state's policy on env."""
-        fn = self._jitted(env, (episodes, deterministic, "returns"), lambda: lambda s, k: evaluate.episode_returns(
-            env, self.act_fn(s, deterministic), k, episodes))
-        return fn(state, key)
-
     def returns_pair(self, env, state, key_sampled, key_mean, episodes: int):
         """(sampled [episodes], mean action [episodes]) returns, in one program (evaluate.episode_returns_pair)."""
         fn = self._jitted(env, (episodes, "pair"), lambda: lambda s, k1, k2: evaluate.episode_returns_pair(

@@ -127,10 +127,6 @@ class SeedSweep:
         """One chunk of every seed: (state, metrics {name: [S_pad, iters_per_chunk]})."""
         return self.chunk(state, self.expert)
 
-    def eval_returns(self, state, iteration: int):
-        """[S_pad, eval_episodes] episode returns of every seed (runner's key: fold_in(key_eval, iteration))."""
-        return self.evaluate(state, self.key_eval, iteration)
-
     def local_seeds(self) -> list[int]:
         """The real seeds whose rows this process holds, ascending."""
         return sorted(k for k in local_rows(self.key_init) if k < self.num_seeds)
