@@ -2,7 +2,7 @@
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-# MuJoCo demonstrations are shipped in experiments/experts/; gridworld generates its own.
+# MuJoCo demonstrations are shipped in mairl_jax/data/experts/; gridworld generates its own.
 ENV ?= halfcheetah
 ALGO ?= mairl
 SEED ?= 0

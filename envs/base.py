@@ -64,7 +64,7 @@ class StepOut:
 class Episodes:
     """Episodes of an env's built-in expert (`generate_demos`), concatenated as in a demonstration file.
 
-    The layout of mairl_jax.demo_format (whose `Demonstrations` is the validated file object that mairl_jax.data
+    The layout of mairl_jax.data.format (whose `Demonstrations` is the validated file object that mairl_jax.data
     builds from this one, `data.from_expert`); envs only produce the arrays and never import the file format.
     env: env name. obs: float32 [sum(ep_len) + E, obs_dim], s_0..s_L of each episode, concatenated.
     act: float32 [sum(ep_len), act_dim]. rew: float32 [sum(ep_len)]. ep_len: int64 [E]. terminated: bool [E].

@@ -24,7 +24,7 @@ class EnvInfo:
     family: str = "continuous"
     """Preset family (config.preset_config and the baselines' presets): 'gridworld' or 'continuous'."""
     options: tuple[str, ...] = ("backend", "differentiable")
-    """The run options its factory takes (mairl_jax.inputs.make_env passes exactly these from the config)."""
+    """The run options its factory takes (mairl_jax.run.inputs.make_env passes exactly these from the config)."""
     tabular: bool = False
     """The tabular IRL baselines (maxent_irl, lp_irl) can solve it (its module has the transition table)."""
 

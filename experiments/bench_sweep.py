@@ -40,9 +40,9 @@ def bench_one(cfg, num_seeds: int, chunks: int, devices, eval_chunks: bool = Tru
     import numpy as np
 
     from mairl_jax import data
-    from mairl_jax.inputs import expert_demos, make_env
-    from mairl_jax.sweep import SeedSweep
-    from mairl_jax.trainer import Mairl
+    from mairl_jax.run.inputs import expert_demos, make_env
+    from mairl_jax.sweep.command import SeedSweep
+    from mairl_jax.core.trainer import Mairl
 
     env = make_env(cfg)
     algo = Mairl(cfg, env)
@@ -94,10 +94,10 @@ def bench_finalize(cfg, program, state, seeds: int) -> list[float]:
 
     import jax
 
-    from mairl_jax.logging import JsonlSink
-    from mairl_jax.runner import finalize
-    from mairl_jax.sweep import seed_keys
-    from mairl_jax.trainer import Mairl
+    from mairl_jax.run.logging import JsonlSink
+    from mairl_jax.run.runner import finalize
+    from mairl_jax.sweep.command import seed_keys
+    from mairl_jax.core.trainer import Mairl
 
     times = []
     seeds = program.local_seeds()[:seeds]

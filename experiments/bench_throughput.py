@@ -25,11 +25,12 @@ import time
 
 import jax
 
-from mairl_jax import data, evaluate
+from mairl_jax import data
+from mairl_jax.run import evaluate
 from mairl_jax.cli import parse
-from mairl_jax.inputs import expert_demos, make_env
-from mairl_jax.rollout import collect
-from mairl_jax.trainer import Mairl
+from mairl_jax.run.inputs import expert_demos, make_env
+from mairl_jax.core.rollout import collect
+from mairl_jax.core.trainer import Mairl
 
 RECORD: dict = {}
 

@@ -3,7 +3,7 @@ on one buffer of real transitions, scored by k-step open-loop error and by their
 
     python -m experiments.dynamics_study --envs halfcheetah ant --updates 3000 --batch 256
 
-Per env: one buffer = the shipped expert demonstrations (experiments/experts/ENV.npz) + rollouts of MAIRL's
+Per env: one buffer = the shipped expert demonstrations (mairl_jax/data/experts/ENV.npz) + rollouts of MAIRL's
 initial policy (the expert's action marginal, what a MAIRL buffer holds first) on the MJX env. Episodes are split
 into train / held-out; every model gets the same transitions, updates, batch (GRU: batch / seq_len sequences of
 seq_len steps, the same transitions per update) and learning rate, with the MLP and GRU widths chosen so that their
@@ -32,16 +32,18 @@ import optax
 
 from experiments.provenance import git_commit
 from experiments.dynamics_metrics import KS, finite_or_none, jacobian_errors, jacobians, k_step_summary, open_loop_errors  # noqa: F401
-from mairl_jax import data, normalizer
+from mairl_jax import data
+from mairl_jax.nets import normalizer
 from mairl_jax.config import DynamicsConfig, PolicyConfig
-from mairl_jax.dynamics import DynamicsModel
-from mairl_jax.normalizer import Normalizer
-from mairl_jax.policy import Policy
-from mairl_jax.rollout import collect
+from mairl_jax.nets.dynamics import DynamicsModel
+from mairl_jax.nets.normalizer import Normalizer
+from mairl_jax.nets.policy import Policy
+from mairl_jax.core.rollout import collect
 from mairl_jax.types import Transitions
+from mairl_jax.run.inputs import EXPERTS_DIR
 
 JAC_START = 10  # Jacobians are taken at this step of a held-out segment (the GRU carry has seen the steps before)
-EXPERTS = Path(__file__).resolve().parent / "experts"
+EXPERTS = EXPERTS_DIR
 
 
 @dataclasses.dataclass(frozen=True)

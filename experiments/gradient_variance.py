@@ -80,7 +80,7 @@ def gradient_stats(grads: jax.Array, reference: jax.Array) -> dict:
 
 def episode_weights(rollout, gamma: float) -> jax.Array:
     """gamma^k [T, N], k = steps since the episode (re)started inside the segment (as model_objective weights)."""
-    from mairl_jax.rollout import segment_flags
+    from mairl_jax.core.rollout import segment_flags
 
     restart, _ = segment_flags(rollout, 0)
 
@@ -101,13 +101,13 @@ class Study:
     diff_env: object = None
 
     def fns(self, policy_params):
-        from mairl_jax.rollout import network_fns
+        from mairl_jax.core.rollout import network_fns
 
         a, s = self.algo, self.state
         return network_fns(policy_params, s.dyn_params, s.disc_params, s.norm, a.policy, a.dynamics, a.disc)
 
     def spec(self, horizon: int, imagined: bool):
-        from mairl_jax.rollout import PathwiseSpec
+        from mairl_jax.core.rollout import PathwiseSpec
 
         t = self.algo.cfg.train
         return PathwiseSpec(gamma=t.gamma, entropy_weight=t.entropy_weight, imagined=imagined,
@@ -115,14 +115,14 @@ class Study:
 
     def r_hat(self, rollout) -> jax.Array:
         """The learned policy reward [T, N] of the real transitions, f - alpha log pi (no gradient)."""
-        from mairl_jax.discriminator import generator_reward
+        from mairl_jax.nets.discriminator import generator_reward
 
         f = self.fns(self.state.policy_params).f(rollout.obs, rollout.act, rollout.next_obs, rollout.term)
         return jax.lax.stop_gradient(generator_reward(f, rollout.logp, self.algo.cfg.train.entropy_weight))
 
     def pathwise(self, horizon: int, imagined: bool) -> Callable:
         """J(policy_params, rollout [T, n]) of model_objective."""
-        from mairl_jax.rollout import model_objective
+        from mairl_jax.core.rollout import model_objective
 
         spec = self.spec(horizon, imagined)
 
@@ -133,7 +133,7 @@ class Study:
 
     def sim(self, horizon: int) -> Callable:
         """J(policy_params, (env_state [n], key)) of sim_objective (its own noise from key)."""
-        from mairl_jax.rollout import sim_objective
+        from mairl_jax.core.rollout import sim_objective
 
         a, s, spec = self.algo, self.state, self.spec(horizon, False)
         return lambda p, d: sim_objective(p, s.disc_params, self.diff_env, d[0], d[1][0], horizon, s.norm, a.policy,
@@ -183,7 +183,7 @@ class Study:
 # --- one horizon ----------------------------------------------------------------------------------------------
 def estimator_inputs(study: Study, name: str, horizon: int, key: jax.Array, n: int):
     """(objective, data, env_axis) of one estimator on n fresh start states from key (collection noise too)."""
-    from mairl_jax.rollout import collect
+    from mairl_jax.core.rollout import collect
 
     k_start, k_noise = jax.random.split(key)
     starts = jax.random.split(k_start, n)
@@ -232,10 +232,10 @@ def horizon_stats(study: Study, horizon: int, estimators, n_envs: int, ref_envs:
 def mairl_run(args):
     """(Mairl, SavedRun) of args.run_dir's newest checkpoint; trains a MAIRL run (--train-preset, default cpu)
     there first if it has none."""
-    from mairl_jax import runner
+    from mairl_jax.run import runner
     from mairl_jax.config import preset_config
-    from mairl_jax.saved_run import open_run
-    from mairl_jax.trainer import Mairl
+    from mairl_jax.reuse.saved_run import open_run
+    from mairl_jax.core.trainer import Mairl
 
     run_dir = Path(args.run_dir)
     if not (run_dir / "checkpoints").is_dir():

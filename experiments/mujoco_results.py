@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from experiments.table1_gridworld import ROOT, device, git_commit
-from mairl_jax.logging import read_jsonl
+from mairl_jax.run.logging import read_jsonl
+from mairl_jax.run.inputs import EXPERTS_DIR
 
 RESULTS = ROOT / "docs" / "results"
 TARGET = 0.9
@@ -62,19 +63,27 @@ def _stat(values: list[float]) -> dict:
 
 
 def env_record(env: str, seeds: int, reward_input: str, gradient: str, point_dir: Path, cmd: list[str]) -> dict:
-    """The mujoco.json record of one finished sweep (point_dir = the sweep's grid point directory)."""
-    summaries = [json.loads((point_dir / f"seed_{k}" / "summary.json").read_text()) for k in range(seeds)]
-    rows = [read_jsonl(point_dir / f"seed_{k}" / "metrics.jsonl") for k in range(seeds)]
-    expert, random = summaries[0]["expert_return"], summaries[0]["random_return"]
+    """The mujoco.json record of one sweep (point_dir = the sweep's grid point directory). A sweep stopped before
+    every seed's summary was written (its time limit ran out in the final evaluation) is recorded from its
+    learning-curve evaluations, with the final statistics over the seeds that have a summary (`finalized_seeds`)."""
+    seed_dirs = [point_dir / f"seed_{k}" for k in range(seeds)]
+    summaries = [json.loads((d / "summary.json").read_text()) for d in seed_dirs if (d / "summary.json").exists()]
+    rows = [read_jsonl(d / "metrics.jsonl") for d in seed_dirs]
+    meta = json.loads((EXPERTS_DIR / f"{env}_meta.json").read_text())
+    expert, random = (summaries[0]["expert_return"], summaries[0]["random_return"]) if summaries else (
+        meta["expert_return"]["mean"], meta["random_return"]["mean"])
     minutes, steps = time_to_target(rows, expert, random)
     mean_minutes, mean_steps = time_to_target(rows, expert, random, key="return_mean_action")
-    sweep = json.loads((point_dir / "sweep.json").read_text())
+    sweep_json = point_dir / "sweep.json"
+    train_wall = (json.loads(sweep_json.read_text())["train_wall_s"] if sweep_json.exists()
+                  else max(r["wall_s"] for seed_rows in rows for r in seed_rows))
+    final = lambda key: _stat([s[key] for s in summaries]) if summaries else None
     return {
         "env": env, "algo": "mairl", "reward_input": reward_input, "gradient": gradient, "seeds": list(range(seeds)),
-        "normalized_return": _stat([s["normalized_return"] for s in summaries]),
-        "normalized_return_mean_action": _stat([s["normalized_return_mean_action"] for s in summaries]),
-        "return_mean": _stat([s["return_mean"] for s in summaries]),
-        "return_mean_action": _stat([s["return_mean_action"] for s in summaries]),
+        "finalized_seeds": [s["seed"] for s in summaries],
+        "normalized_return": final("normalized_return"),
+        "normalized_return_mean_action": final("normalized_return_mean_action"),
+        "return_mean": final("return_mean"), "return_mean_action": final("return_mean_action"),
         "expert_return": expert, "random_return": random,
         "per_seed_normalized_return": [s["normalized_return"] for s in summaries],
         "minutes_to_0.9": minutes, "env_steps_to_0.9": steps,
@@ -82,9 +91,9 @@ def env_record(env: str, seeds: int, reward_input: str, gradient: str, point_dir
         "minutes_to_0.8": time_to_target(rows, expert, random, 0.8)[0],
         "curve": seed_curve(rows, expert, random), "curve_mean_action": seed_curve(rows, expert, random,
                                                                                    "return_mean_action"),
-        "compile_s": summaries[0].get("compile_s"), "preset": json.loads((point_dir / "config.json").read_text())
-        .get("config", {}).get("preset"),
-        "train_wall_s": sweep["train_wall_s"], "env_steps": summaries[0]["env_steps"],
+        "compile_s": summaries[0].get("compile_s") if summaries else None,
+        "preset": json.loads((point_dir / "config.json").read_text()).get("config", {}).get("preset"),
+        "train_wall_s": train_wall, "env_steps": max(r["env_steps"] for seed_rows in rows for r in seed_rows),
         "command": shlex.join(["python", *cmd[1:]]),
     }
 
@@ -109,7 +118,7 @@ def merge(out: Path, records: list[dict]) -> None:
 
 def markdown_row(r: dict) -> str:
     """One line of the RESULTS.md table."""
-    fmt = lambda s: f"{s['mean']:.2f} ± {s['std']:.2f}"
+    fmt = lambda s: "n/a" if s is None else f"{s['mean']:.2f} ± {s['std']:.2f}"
     minutes = "not reached" if r["minutes_to_0.9"] is None else f"{r['minutes_to_0.9']:.1f}"
     ratio = "n/a" if r.get("throughput_ratio") is None else f"{r['throughput_ratio']:.2f}"
     return (f"| {r['env']} | mairl({r['reward_input']}) {r['gradient']} | {len(r['seeds'])} | {fmt(r['normalized_return'])} "
@@ -155,11 +164,10 @@ def aggregate(dirs: list[str], card: str | None, commit: str | None) -> list[dic
     records = []
     for d in dirs:
         point = Path(d) / "base"
-        sweep = json.loads((point / "sweep.json").read_text())
         cfg = json.loads((point / "config.json").read_text()).get("config", {})
-        seeds = len(sweep["seeds"])
-        cmd = ["python", "-m", "mairl_jax.sweep", "--env", sweep["env"], "--seeds", str(seeds), "--run-dir", d]
-        rec = env_record(sweep["env"], seeds, cfg.get("reward_input", "s,a"), cfg.get("train", {}).get("gradient", "model"),
+        seeds = len(list(point.glob("seed_*")))
+        cmd = ["python", "-m", "mairl_jax.sweep", "--env", cfg["env"], "--seeds", str(seeds), "--run-dir", d]
+        rec = env_record(cfg["env"], seeds, cfg.get("reward_input", "s,a"), cfg.get("train", {}).get("gradient", "model"),
                          point, cmd)
         rec.update(card=card or device(), commit=commit or git_commit(), command=None)
         records.append(rec)

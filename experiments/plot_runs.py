@@ -17,7 +17,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from mairl_jax.logging import read_jsonl  # noqa: E402
+from mairl_jax.run.logging import read_jsonl  # noqa: E402
 
 
 def load(run_dir: Path) -> tuple[dict, list[dict]]:

@@ -75,8 +75,8 @@ def markdown(records: list[dict], meta: dict) -> str:
 
 def learning_curves(methods, seeds, runs_dir: Path, path: Path) -> Path:
     """Normalized evaluation return over the fraction of training, mean and min-max band over seeds."""
-    from mairl_jax.logging import read_jsonl
-    from mairl_jax.plots import seed_band
+    from mairl_jax.run.logging import read_jsonl
+    from mairl_jax.run.plots import seed_band
 
     xs = np.linspace(0.0, 1.0, 21)
     curves = {}

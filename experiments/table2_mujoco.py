@@ -8,7 +8,7 @@ sample-efficiency claim checked from the runs' metrics.
         [--plot-only] [--dry-run] [-- EXTRA CLI FLAGS]
 
 Rows (ROWS; `--only` takes row keys or algos, an algo selecting all its rows): expert and random (from
-experiments/experts/ENV_meta.json), then one CLI run per (env, row, seed):
+mairl_jax/data/experts/ENV_meta.json), then one CLI run per (env, row, seed):
 
     bc, gail, gan_gcl, airl_s, airl_sa, mgail     the baselines at the table's preset
     mairl_s, mairl_sa     the paper's MAIRL(s) / MAIRL(s,a) at the table's sizes: the preset plus PAPER_GENERATOR,
@@ -188,7 +188,7 @@ def preflight(args) -> list[str]:
 def reusable(env: str, row: Row, seed, rdir: Path, args) -> bool:
     """--reuse's test: rdir holds summary.json and a config.json equal to what the run's command gives (where the
     run dir is aside; fields the saved file predates count as their defaults)."""
-    from mairl_jax.rundir import ConfigMismatchError, check_config, config_defaults, run_record
+    from mairl_jax.store.rundir import ConfigMismatchError, check_config, config_defaults, run_record
 
     if not ((rdir / "summary.json").is_file() and (rdir / "config.json").is_file()):
         return False
@@ -250,7 +250,7 @@ def run_all(args) -> dict:
 def curve_rows(rdir: Path, summary: dict | None = None) -> list[dict]:
     """The evaluation rows of a run's metrics.jsonl (those with return_mean): env_steps, wall_s and the normalized
     returns (by summary.json's expert and random returns), sampled and mean action ([] without rows or summary)."""
-    from mairl_jax.logging import read_jsonl
+    from mairl_jax.run.logging import read_jsonl
 
     if summary is None:
         if not (rdir / "summary.json").is_file():

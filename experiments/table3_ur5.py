@@ -16,10 +16,10 @@ The envs' return is their success indicator (envs/ur5.py), so a run's return_mea
 test episodes with the stochastic policy, return_mean_action with the mean action. Writes
 docs/results/table3.json (per (env, method): mean and std over seeds of both success rates, env steps, wall
 seconds; per-seed values; the command; commit; device; plus the expert and random rows from
-experiments/experts/ENV_meta.json), docs/results/table3.md (one table per env, with the paper's real-robot
+mairl_jax/data/experts/ENV_meta.json), docs/results/table3.md (one table per env, with the paper's real-robot
 numbers beside ours), table3_curves_ENV.png (success over env steps: stochastic-policy evaluation every chunk,
 mean and min-max band over seeds) and, per env, rollout_ENV_{mairl,bc}_{success,failure}.html: mean-action
-episodes of the first seed's MAIRL(s,a) and BC policies (experiments/ur5_rollouts.py, mairl_jax.actor.load; the
+episodes of the first seed's MAIRL(s,a) and BC policies (experiments/ur5_rollouts.py, mairl_jax.reuse.actor.load; the
 first successful and the first failed of 64 test episodes; missing where that policy never / always succeeds).
 `--plot-only --keep OLD.json` rebuilds the tables from the runs in --runs-dir, rows and seeds without a run there
 taken from OLD.json; `--keep-figures` then leaves the figures (drawn from runs) as they are.
@@ -172,7 +172,7 @@ def _pct(stat) -> str:
 
 @functools.lru_cache(maxsize=None)  # asked once per row and per reused run: hash each file once
 def shipped_demos_digest(env: str) -> str:
-    """data.digest of the env's shipped demonstrations (experiments/experts/ENV.npz)."""
+    """data.digest of the env's shipped demonstrations (mairl_jax/data/experts/ENV.npz)."""
     return data.digest(data.load(t2.EXPERTS / f"{env}.npz"))
 
 
@@ -230,8 +230,8 @@ def env_table(env: str, records: list[dict], meta: dict) -> str:
 
 def learning_curves(env: str, args, path) -> Path:
     """Success (stochastic evaluation) over env steps per method, mean and min-max band over seeds."""
-    from mairl_jax.logging import read_jsonl
-    from mairl_jax.plots import seed_band
+    from mairl_jax.run.logging import read_jsonl
+    from mairl_jax.run.plots import seed_band
 
     runs = {}
     for a, ri in args.methods:

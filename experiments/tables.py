@@ -24,10 +24,11 @@ from pathlib import Path
 import numpy as np
 
 from experiments.provenance import device, git_commit  # noqa: F401  (re-exported: the tables import them here)
+from mairl_jax.run.inputs import EXPERTS_DIR
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "docs" / "results"
-EXPERTS = ROOT / "experiments" / "experts"
+EXPERTS = EXPERTS_DIR
 BOOTSTRAP_RESAMPLES = 10_000
 BOOTSTRAP_SEED = 0
 

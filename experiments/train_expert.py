@@ -1,7 +1,7 @@
 """Train a brax-PPO expert on the MJX backend and record demonstrations through OUR BraxEnv.
 
     python -m experiments.train_expert --env halfcheetah [ant ...] [--num-timesteps N] [--episodes 50]
-        [--out-dir experiments/experts] [--out FILE.npz] [--max-train-minutes 3.0] [--tiny]
+        [--out-dir mairl_jax/data/experts] [--out FILE.npz] [--max-train-minutes 3.0] [--tiny]
 
 Per env, writes under --out-dir:
   <env>.npz             demonstrations (mairl_jax.data format 1; float32, compressed): --episodes episodes of
@@ -41,6 +41,7 @@ from types import SimpleNamespace
 import jax
 import jax.numpy as jnp
 import numpy as np
+from mairl_jax.run.inputs import EXPERTS_DIR
 
 # Brax's published PPO settings (brax/notebooks/training.ipynb), MJX backend. num_timesteps and num_evals are
 # ours (budget); the rest is as published.
@@ -337,7 +338,7 @@ def parse_args(argv=None):
                    help="wall-clock guard on PPO (incl. compile): stop at the next eval past it; <= 0: none")
     p.add_argument("--episodes", type=int, default=None, help="demonstration episodes (default 50; tiny 2)")
     p.add_argument("--episode-length", type=int, default=None, help="steps per episode (default 1000; tiny 20)")
-    p.add_argument("--out-dir", default=os.path.join("experiments", "experts"))
+    p.add_argument("--out-dir", default=str(EXPERTS_DIR))
     p.add_argument("--out", default=None, help="demo .npz path (single --env only; default OUT_DIR/<env>.npz)")
     p.add_argument("--backend", default="mjx", choices=["mjx", "generalized", "positional", "spring"])
     p.add_argument("--seed", type=int, default=0, help="seed of the recording rollouts (PPO uses brax's seed)")

@@ -1,7 +1,7 @@
 """Train a PPO expert on CPU with NATIVE MuJoCo (C engine) and record the demonstrations through OUR BraxEnv (MJX).
 
     python -m experiments.train_expert_cpu --env halfcheetah [ant] --max-minutes 30 [--episodes 50]
-        [--out-dir experiments/experts] [--out FILE.npz] [--params FILE.pkl] [--sim-threads 1] [--tiny]
+        [--out-dir mairl_jax/data/experts] [--out FILE.npz] [--params FILE.pkl] [--sim-threads 1] [--tiny]
     python -m experiments.train_expert_cpu --env halfcheetah --check-sim 30     # native vs MJX, JSON
     python -m experiments.train_expert_cpu --list-envs                          # every env --env takes
 
@@ -58,9 +58,9 @@ mean 1.6e-2).
 
 PPO (train_ppo): the project's PPO, mairl_jax.baselines.ppo.Ppo (collect through the env inside jit, GAE
 bootstrapped from V(true s_{t+1}) at time limits, clipped surrogate, value MSE, entropy bonus, Adam with global-norm
-clipping), with the project's policy (mairl_jax.policy.Policy: a clipped Gaussian with a state-dependent std on
-continuous envs, Bernoulli on EnvSpec.binary_actions, categorical on discrete envs; mairl_jax.networks.MLP) and
-normaliser (mairl_jax.normalizer: fit to num_envs x explore_steps random-action transitions, then fixed; the
+clipping), with the project's policy (mairl_jax.nets.policy.Policy: a clipped Gaussian with a state-dependent std on
+continuous envs, Bernoulli on EnvSpec.binary_actions, categorical on discrete envs; mairl_jax.nets.networks.MLP) and
+normaliser (mairl_jax.nets.normalizer: fit to num_envs x explore_steps random-action transitions, then fixed; the
 identity for one-hot envs). The host adds what Ppo leaves to its caller: rewards divided by the running std of the
 discounted return (RunningMeanStd), the wall-clock guard (`--max-minutes`, compile included, stops at the first
 iteration past it and keeps the latest parameters), evaluation and logging. One PPOConfig for every env: ReLU MLPs
@@ -104,6 +104,7 @@ import numpy as np
 
 from envs import registry
 from envs.native_mujoco import NativeEnv, NativeVecEnv, brax_env, native_model  # noqa: F401  (the native simulator)
+from mairl_jax.run.inputs import EXPERTS_DIR
 
 PARAMS_FORMAT = "train_expert_cpu.ppo/2"
 
@@ -162,17 +163,17 @@ def make_env(env_name: str, engine: str, episode_length: int, sim_threads: int =
 
 
 def make_policy_def(cfg: PPOConfig, env):
-    """mairl_jax.policy.Policy of `env` (binary action dimensions Bernoulli) with cfg's network."""
+    """mairl_jax.nets.policy.Policy of `env` (binary action dimensions Bernoulli) with cfg's network."""
     from mairl_jax.config import PolicyConfig
-    from mairl_jax.policy import Policy
+    from mairl_jax.nets.policy import Policy
 
     return Policy.for_env(PolicyConfig(hidden=cfg.hidden, depth=cfg.depth, init_log_std=cfg.init_log_std,
                                        binary_actions="env"), env)
 
 
 def fit_normalizer(env, key, cfg: PPOConfig):
-    """mairl_jax.normalizer of num_envs x explore_steps random-action transitions (the identity for one-hot envs)."""
-    from mairl_jax import normalizer
+    """mairl_jax.nets.normalizer of num_envs x explore_steps random-action transitions (the identity for one-hot envs)."""
+    from mairl_jax.nets import normalizer
 
     tr = normalizer.exploration(env, key, cfg.num_envs, cfg.explore_steps)
     return normalizer.fit(tr.obs, tr.act, tr.next_obs, enabled=not env.spec.discrete)
@@ -180,7 +181,7 @@ def fit_normalizer(env, key, cfg: PPOConfig):
 
 @dataclasses.dataclass(frozen=True)
 class Trained:
-    """What train_ppo trains: the policy (mairl_jax.policy.Policy) with its parameters, and the value net's."""
+    """What train_ppo trains: the policy (mairl_jax.nets.policy.Policy) with its parameters, and the value net's."""
 
     policy: Any
     policy_params: Any
@@ -189,7 +190,7 @@ class Trained:
 
 @dataclasses.dataclass(frozen=True)
 class Expert:
-    """What acts (policy_params): the Policy, its parameters and the observation normaliser (mairl_jax.normalizer)."""
+    """What acts (policy_params): the Policy, its parameters and the observation normaliser (mairl_jax.nets.normalizer)."""
 
     policy: Any
     params: Any
@@ -236,11 +237,11 @@ class RunningMeanStd:
 
 
 def episode_returns(env, expert: Expert, episodes: int, seed: int, deterministic: bool = True) -> list[float]:
-    """Each of `episodes` envs' first episode (mairl_jax.evaluate.episode_returns; the mean action if
+    """Each of `episodes` envs' first episode (mairl_jax.run.evaluate.episode_returns; the mean action if
     deterministic): [episodes]."""
     import jax
 
-    from mairl_jax import evaluate
+    from mairl_jax.run import evaluate
 
     fn = jax.jit(lambda p, k: evaluate.episode_returns(
         env, evaluate.policy_act_fn(expert.policy, p, expert.norm, deterministic), k, episodes))
@@ -389,8 +390,8 @@ def restore(blob: dict, env) -> Expert:
     import jax.numpy as jnp
 
     from mairl_jax.config import PolicyConfig
-    from mairl_jax.normalizer import Normalizer
-    from mairl_jax.policy import Policy
+    from mairl_jax.nets.normalizer import Normalizer
+    from mairl_jax.nets.policy import Policy
 
     policy = Policy.for_env(PolicyConfig(**blob["policy_config"]), env)
     norm = Normalizer(**{k: jnp.asarray(v) for k, v in blob["norm"].items()})
@@ -412,7 +413,8 @@ def record_jax_env(env_name: str, env, expert: Expert, episodes: int, args) -> d
     OUT_DIR/<env>.npz); the dict experiments.train_expert.write_meta takes (no html: not a brax env)."""
     import jax
 
-    from mairl_jax import data, evaluate
+    from mairl_jax import data
+    from mairl_jax.run import evaluate
 
     t_rec = time.perf_counter()
     steps = env.spec.episode_length
@@ -577,7 +579,7 @@ def run_one(env_name: str, args, log=print) -> dict:
         params_format=PARAMS_FORMAT,
         ppo=dict(dataclasses.asdict(cfg), trained_steps=info["trained_steps"],
                  stopped_early=info["stopped_early"], max_train_minutes=args.max_minutes,
-                 algorithm="PPO (mairl_jax.baselines.ppo.Ppo with mairl_jax.policy.Policy and mairl_jax.normalizer; "
+                 algorithm="PPO (mairl_jax.baselines.ppo.Ppo with mairl_jax.nets.policy.Policy and mairl_jax.nets.normalizer; "
                            "reward scaled by the running std of the discounted return)"),
         eval_curve=info["eval_curve"],
         wall_s=dict(ppo=round(info["train_wall_s"], 1), native_eval=round(native_eval_s, 1),
@@ -610,7 +612,7 @@ def parse_args(argv=None):
     p.add_argument("--episodes", type=int, default=None, help="demonstration episodes (default 50; tiny 2)")
     p.add_argument("--episode-length", type=int, default=None,
                    help="steps per demo episode (default the env's time limit; tiny at most 20)")
-    p.add_argument("--out-dir", default=os.path.join("experiments", "experts"))
+    p.add_argument("--out-dir", default=str(EXPERTS_DIR))
     p.add_argument("--out", default=None, help="demo .npz path (single --env only; default OUT_DIR/<env>.npz)")
     p.add_argument("--params", default=None, help="record with this params file instead of training")
     p.add_argument("--seed", type=int, default=0, help="seed of the recording rollouts")

@@ -8,7 +8,7 @@ dynamics, score it by the TRUE reward there.
 
 Sources (trained on the original GridWorld through the project's runners, run dirs under --root, reused when
 their summary.json exists): MAIRL(s), AIRL(s), AIRL(s,a) and GAIL (which has no reward to transfer: its
-discriminator reward, softplus(l) or the logit, stands in). Each frozen reward (`mairl_jax.reward`: g of the
+discriminator reward, softplus(l) or the logit, stands in). Each frozen reward (`mairl_jax.reuse.reward`: g of the
 moving-average discriminator; GAIL's D) trains two fresh learners on the changed GridWorld (`--blocked` cells are
 inner walls; start cells exclude them):
 - ppo: baselines.ppo.Ppo on r(s, a, s') - alpha log pi (alpha = the source run's entropy weight);
@@ -34,7 +34,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs import gridworld as gw
-from mairl_jax import evaluate, reward
+from mairl_jax.run import evaluate
+from mairl_jax.reuse import reward
 from mairl_jax.config import Config, preset_config
 from experiments.provenance import git_commit
 
@@ -57,7 +58,7 @@ def source_config(name: str, preset: str, seed: int, root: Path) -> Config:
 def train_source(cfg: Config, partial: bool = False) -> dict:
     """The source run's summary (trains it unless its summary.json exists). partial: a run stopped before the end
     (checkpoints, no summary) is used as it is; its newest metrics.jsonl row stands in for the summary."""
-    from mairl_jax import runner
+    from mairl_jax.run import runner
     from mairl_jax.baselines import dispatch
 
     run_dir = Path(cfg.run_dir)
@@ -81,8 +82,8 @@ def learn_ppo(src: Config, r: reward.LearnedReward, env, iterations: int, seed: 
     """(Policy, PpoState) of PPO trained on the frozen reward r on env."""
     from mairl_jax.baselines.adversarial_ppo import PPO_SETTINGS
     from mairl_jax.baselines.ppo import Ppo, ppo_config
-    from mairl_jax.normalizer import fit
-    from mairl_jax.policy import Policy
+    from mairl_jax.nets.normalizer import fit
+    from mairl_jax.nets.policy import Policy
 
     alpha = src.train.entropy_weight
     policy = Policy(src.policy, env.spec.act_dim, env.spec.discrete)
@@ -107,7 +108,7 @@ def pathwise_config(src: Config, iterations: int, seed: int) -> Config:
 def learn_pathwise(src: Config, r: reward.LearnedReward, env, expert, iterations: int, seed: int):
     """(Policy, TrainState) of MAIRL's pathwise learner (trainer.Mairl / MGAIL) with D frozen at r's params."""
     from mairl_jax.baselines.mgail import Mgail
-    from mairl_jax.trainer import Mairl
+    from mairl_jax.core.trainer import Mairl
 
     cfg = pathwise_config(src, iterations, seed)
     algo = (Mgail if src.algo == "gail" else Mairl)(cfg, env)
@@ -151,7 +152,7 @@ def score(env, policy, params, norm, refs: dict, key, episodes: int) -> dict:
 
 def transfer_one(name: str, args, seed: int, env, refs: dict, save=lambda row: None) -> dict:
     """Source summary, reward recovery and the two learners' scores of one source and seed."""
-    from mairl_jax.inputs import load_expert
+    from mairl_jax.run.inputs import load_expert
 
     src_cfg = source_config(name, args.preset, seed, Path(args.root))
     summary = train_source(src_cfg, args.partial_sources)

@@ -13,11 +13,11 @@ transfer; its discriminator's generator reward stands in).
 
 Learner (the same for every reward): the project's PPO (baselines/ppo.py) with AIRL's continuous generator settings
 (dispatch.config_for('airl', env, 'cpu'): 16 envs x 50 steps per iteration, 4 epochs x 4 minibatches, lr 1e-3,
-gamma 0.99) on r(s, a, s') - alpha log pi, r the frozen `mairl_jax.reward.load` reward (g of the moving-average
+gamma 0.99) on r(s, a, s') - alpha log pi, r the frozen `mairl_jax.reuse.reward.load` reward (g of the moving-average
 D; GAIL: D's reward), alpha the source run's entropy weight; the policy starts at the expert's action marginal
 (the shipped demos' normaliser, identical for every learner), --ppo-iterations iterations each.
 References on the changed env: an EXPERT of the changed env trained by the shipped expert's own recipe
-(experiments/train_expert_cpu.py's PPO with the settings of experiments/experts/<env>_meta.json, --expert-minutes
+(experiments/train_expert_cpu.py's PPO with the settings of mairl_jax/data/experts/<env>_meta.json, --expert-minutes
 budget), PPO with the learners' settings and budget on the TRUE reward (one per --ref-alphas: what this learner
 reaches with the true reward), random actions, and what not re-training gives: each source's own policy and
 --expert-clone (a BC clone of the shipped expert, whose parameters were not shipped) run unchanged on the changed env.
@@ -40,7 +40,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mairl_jax import evaluate, reward
+from mairl_jax.run import evaluate
+from mairl_jax.reuse import reward
 from mairl_jax.config import Config
 from experiments.provenance import device, git_commit
 
@@ -88,7 +89,7 @@ def ensure_source(name: str, run_dir: str | None, args, seed: int) -> str:
         return run_dir
     run_dir = str(Path(args.root) / f"source-{name}-s{seed}")
     if not (Path(run_dir) / "summary.json").exists():
-        from mairl_jax import runner
+        from mairl_jax.run import runner
         from mairl_jax.baselines import dispatch
 
         cfg = source_config(name, args.source_env, args.preset, seed, run_dir, args.source_minutes,
@@ -117,9 +118,10 @@ def learner_config(env_name: str, preset: str, seed: int) -> Config:
 def expert_norm(env_name: str, preset: str, env):
     """The normaliser of the shipped demonstrations of env_name (what every source run fitted too); env: any env
     with env_name's spec (the changed env: the same shapes)."""
-    from mairl_jax import data, normalizer
+    from mairl_jax import data
+    from mairl_jax.nets import normalizer
     from mairl_jax.config import preset_config
-    from mairl_jax.inputs import expert_demos
+    from mairl_jax.run.inputs import expert_demos
 
     expert = data.to_transitions(expert_demos(preset_config(env_name, preset), env))
     return normalizer.fit(expert.obs, expert.act, expert.next_obs, enabled=True)
@@ -128,7 +130,7 @@ def expert_norm(env_name: str, preset: str, env):
 def make_ppo(cfg: Config, env):
     from mairl_jax.baselines.adversarial_ppo import PPO_SETTINGS
     from mairl_jax.baselines.ppo import Ppo, ppo_config
-    from mairl_jax.policy import Policy
+    from mairl_jax.nets.policy import Policy
 
     policy = Policy.for_env(cfg.policy, env)
     return Ppo(ppo_config(cfg, **PPO_SETTINGS.get(("airl", "continuous"), {})), policy, env)
@@ -174,8 +176,8 @@ def train_pathwise(run, env, args, seed: int):
     Stops after --ppo-iterations or --ppo-minutes."""
     from mairl_jax import data
     from mairl_jax.config import preset_config
-    from mairl_jax.inputs import expert_demos
-    from mairl_jax.trainer import Mairl
+    from mairl_jax.run.inputs import expert_demos
+    from mairl_jax.core.trainer import Mairl
 
     src = run.cfg
     base = preset_config(args.target_env, args.preset, algo="mairl", reward_input=src.reward_input, seed=seed)
@@ -205,8 +207,8 @@ def policy_scores(env, policy, params, norm, key, episodes: int) -> dict:
 
 
 def loaded_policy_scores(env, run_dir: str, key, episodes: int) -> dict:
-    """A saved run's policy (mairl_jax.actor) run unchanged on env: what not re-training gives."""
-    from mairl_jax import actor
+    """A saved run's policy (mairl_jax.reuse.actor) run unchanged on env: what not re-training gives."""
+    from mairl_jax.reuse import actor
 
     pi = actor.load(run_dir)
     return policy_scores(env, pi.policy, pi.params, pi.norm, key, episodes)
@@ -272,7 +274,7 @@ def run_reference(args, env, norm, alpha: float, key) -> dict:
 def run_transfer(run_dir: str, args, env, norm, key) -> dict:
     """One source: its frozen reward trains a fresh PPO policy on env; scores by the true reward. The entropy
     weight alpha is the source run's unless --learner-alpha."""
-    from mairl_jax.saved_run import open_run
+    from mairl_jax.reuse.saved_run import open_run
 
     t0 = time.time()
     run = open_run(run_dir)
@@ -284,7 +286,7 @@ def run_transfer(run_dir: str, args, env, norm, key) -> dict:
         learner = make_ppo(learner_config(args.source_env, args.preset, args.seed), env)
         state, curve = train_ppo(learner, reward_of(r, alpha), norm, args.ppo_iterations, args.seed, args.ppo_minutes)
     scores = policy_scores(env, learner.policy, state.policy_params, state.norm, key, args.eval_episodes)
-    from mairl_jax import actor
+    from mairl_jax.reuse import actor
 
     src_pi = actor.from_run(run)
     diag = None if args.diag_envs <= 0 else reward_diagnostics(env, r, {
@@ -303,7 +305,7 @@ def train_changed_expert(source_env: str, target_env: str, minutes: float, episo
     with the PPO settings recorded in the shipped <source_env>_meta.json (1.2M env steps for halfcheetah), on the
     target env's native engine; its deterministic and stochastic returns over `episodes` native episodes."""
     from experiments import train_expert_cpu as tec
-    from mairl_jax.inputs import EXPERTS_DIR
+    from mairl_jax.run.inputs import EXPERTS_DIR
 
     rec = json.loads((EXPERTS_DIR / f"{source_env}_meta.json").read_text())["ppo"]
     fields = {f.name for f in dataclasses.fields(tec.PPOConfig)}
@@ -314,14 +316,14 @@ def train_changed_expert(source_env: str, target_env: str, minutes: float, episo
     rets = {det: tec.evaluate_native(target_env, pp, episodes, cfg.episode_length, seed, det) for det in (True, False)}
     return {"return_mean_action": float(np.mean(rets[True])), "return_stochastic": float(np.mean(rets[False])),
             "return_mean_action_std": float(np.std(rets[True])), "trained_steps": info["trained_steps"],
-            "stopped_early": info["stopped_early"], "recipe": f"experiments/experts/{source_env}_meta.json ppo",
+            "stopped_early": info["stopped_early"], "recipe": f"mairl_jax/data/experts/{source_env}_meta.json ppo",
             "wall_s": round(time.time() - t0, 1)}
 
 
 # --- the record -------------------------------------------------------------------------------------------------
 def shipped_expert(env_name: str) -> dict:
-    """The shipped expert's and random returns on the ORIGINAL env (experiments/experts/<env>_meta.json)."""
-    from mairl_jax.inputs import EXPERTS_DIR
+    """The shipped expert's and random returns on the ORIGINAL env (mairl_jax/data/experts/<env>_meta.json)."""
+    from mairl_jax.run.inputs import EXPERTS_DIR
 
     m = json.loads((EXPERTS_DIR / f"{env_name}_meta.json").read_text())
     return {"expert": m["expert_return"]["mean"], "random": m["random_return"]["mean"]}

@@ -14,7 +14,7 @@ within SUCTION_ON of the top, i.e. during the final approach rather than at the 
 attaches only on touching), and it gives the suction command a region of states to be learnt from instead of the
 one step before contact, where a learnt policy's mean command never switched (Table III, docs/RESULTS.md).
 
-Writes experiments/experts/ENV.npz (the project's demonstration format, mairl_jax/data.py; recorded through the
+Writes mairl_jax/data/experts/ENV.npz (the project's demonstration format, mairl_jax/data/demos.py; recorded through the
 MJX env, the env MAIRL trains on by default on a GPU) and ENV_meta.json: the demos' success rate, the expert's
 and uniform random actions' success rates (= mean return: the env's return is its success) over
 --eval-episodes fresh episodes on the native engine (MJX on a CPU is too slow for 500), and the command.
@@ -34,8 +34,9 @@ import numpy as np
 from envs import registry, ur5
 from envs import ur5_grasp as g
 from envs import ur5_kinematics as kin
+from mairl_jax.run.inputs import EXPERTS_DIR
 
-EXPERTS = Path(__file__).resolve().parent / "experts"
+EXPERTS = EXPERTS_DIR
 STEP_CAP = 0.012  # m: the largest fingertip error one IK step aims to remove (a slow, steady approach)
 APPROACH = 0.06  # m from the object's top (before attaching): the final approach, where the 2-cm touch needs precision
 APPROACH_CAP = 0.006  # m: the step cap there: twice the demonstration steps where precision matters
@@ -89,7 +90,7 @@ def grasp_action(obs: jax.Array) -> jax.Array:
 
 
 def act_fn(env_name: str):
-    """act_fn(obs [E, do], key) -> expert action [E, da] for mairl_jax.evaluate.episode_returns."""
+    """act_fn(obs [E, do], key) -> expert action [E, da] for mairl_jax.run.evaluate.episode_returns."""
     single = reach_action if env_name == "ur5_reach" else grasp_action
     return lambda obs, key: jax.vmap(single)(obs)
 
@@ -126,7 +127,7 @@ def record(env, key: jax.Array, episodes: int, noise: float = 0.0):
 
 def success_rate(env, key: jax.Array, episodes: int, act=None) -> float:
     """Mean return (= success rate) of the expert (or of `act`) over `episodes` fresh episodes."""
-    from mairl_jax import evaluate
+    from mairl_jax.run import evaluate
 
     act = act_fn(env.spec.name) if act is None else act
     return float(jnp.mean(jax.jit(lambda k: evaluate.episode_returns(env, act, k, episodes))(key)))
@@ -143,7 +144,8 @@ def main(argv=None) -> int:
                    "(writes ENV_noisy.npz / ENV_noisy_meta.json)")
     p.add_argument("--backend", choices=("mjx", "native"), default="mjx", help="env the demos are recorded on")
     args = p.parse_args(argv)
-    from mairl_jax import data, evaluate
+    from mairl_jax import data
+    from mairl_jax.run import evaluate
 
     t0 = time.time()
     native = registry.make(args.env, backend="native")

@@ -3,7 +3,7 @@
     python -m experiments.ur5_failures RUN_DIR [--env ur5_reach|ur5_grasp] [--episodes 200] [--seed 5] \
         [--out FILE.json]
 
-The run's policy (mairl_jax.actor; RUN_DIR `expert`: the scripted expert of experiments/ur5_expert.py) acts in
+The run's policy (mairl_jax.reuse.actor; RUN_DIR `expert`: the scripted expert of experiments/ur5_expert.py) acts in
 `episodes` fresh episodes of the env on MuJoCo's C engine (`registry.make(env, backend="native")`, its own
 100-step episodes), once with its mean action (`mode`) and once with sampled actions (`sample`). Per step the
 distance |obs[12:15]| is recorded: ur5_reach's target - fingertip, ur5_grasp's object top - fingertip.
@@ -137,13 +137,13 @@ def rollout(env, act, key, episodes: int) -> tuple[np.ndarray, np.ndarray, np.nd
 def policy_acts(run_dir: str, env_name: str) -> tuple[dict, int | None]:
     """({'mode': act, 'sample': act} with act(obs [N, do], key) -> [N, da], checkpoint iteration or None).
 
-    Raises InputError for a run dir that cannot be opened (mairl_jax.saved_run.RunDirError's one line)."""
+    Raises InputError for a run dir that cannot be opened (mairl_jax.reuse.saved_run.RunDirError's one line)."""
     if run_dir == "expert":  # the scripted controller: deterministic, one mode
         from experiments import ur5_expert
 
         return {"mode": ur5_expert.act_fn(env_name)}, None
-    from mairl_jax import actor
-    from mairl_jax.saved_run import RunDirError, open_run
+    from mairl_jax.reuse import actor
+    from mairl_jax.reuse.saved_run import RunDirError, open_run
 
     try:
         run = open_run(run_dir)

@@ -2,7 +2,7 @@
 
     python -m experiments.ur5_rollouts RUN_DIR|expert OUT_DIR [--env ur5_reach] [--tag mairl] [--episodes 64]
 
-The run's policy (mairl_jax.actor.load; RUN_DIR `expert`: the scripted expert) acts with its mean action in
+The run's policy (mairl_jax.reuse.actor.load; RUN_DIR `expert`: the scripted expert) acts with its mean action in
 `episodes` test episodes (seed 123); the first episode that succeeds and the first that fails are rendered
 with brax's html viewer (envs/brax_envs.py; the target / object marker bodies are placed by the env). A missing
 kind is reported, not invented.
@@ -44,7 +44,7 @@ def write(run_dir, out_dir, env_name: str, tag: str = "mairl", episodes: int = 6
         act = lambda obs, f=ur5_expert.act_fn(env_name): f(obs, None)
     else:
         try:
-            from mairl_jax import actor
+            from mairl_jax.reuse import actor
 
             act = actor.load(run_dir).mode
         except Exception as err:  # a missing run or an older checkout without actor.load: say so, write nothing

@@ -141,7 +141,7 @@ class RunDirGuard:
 
     def restore_configs(self) -> None:
         """Writes back each config.json that the run changed (atomically)."""
-        from mairl_jax.fsio import atomic_write_text
+        from mairl_jax.store.fsio import atomic_write_text
 
         for rel, content in self.configs.items():
             path = self.root / rel
@@ -198,7 +198,7 @@ def run_reported(fn, *extra_errors, run_dir=None):
     SIGTERM is an interrupt from the start (the loop then checkpoints on it). The run dir locks this run took
     (rundir.lock) are released at the end.
     """
-    from mairl_jax import rundir
+    from mairl_jax.store import rundir
 
     guard = RunDirGuard(run_dir) if run_dir is not None else None
     try:
@@ -224,10 +224,10 @@ def run_reported(fn, *extra_errors, run_dir=None):
 
 def _report(err: BaseException, guard, run_dir, extra_errors) -> int | None:
     """Prints the one stderr line of a failed run; returns its exit code (None: not ours, re-raised)."""
-    from mairl_jax.checkpoint import CheckpointError, CheckpointWriteError
-    from mairl_jax.demo_format import DemoError
-    from mairl_jax.loop import RunError
-    from mairl_jax.rundir import ConfigMismatchError
+    from mairl_jax.store.checkpoint import CheckpointError, CheckpointWriteError
+    from mairl_jax.data.format import DemoError
+    from mairl_jax.run.loop import RunError
+    from mairl_jax.store.rundir import ConfigMismatchError
 
     first = str(err).splitlines()[0] if str(err) else type(err).__name__
     if isinstance(err, ConfigMismatchError):  # the whole diff, not only its first line
@@ -293,7 +293,8 @@ def list_envs() -> list[str]:
 
 def prepare(argv: list[str]) -> Config:
     """parse + every check that needs no run directory (raises ValueError / OSError with a one-line message)."""
-    from mairl_jax import memory, validate
+    from mairl_jax.run import memory
+    from mairl_jax import validate
 
     cfg = parse(argv)
     validate.check_config(cfg)
@@ -321,7 +322,7 @@ def checked(fn):
 def runner_for(algo: str):
     """run(cfg) -> summary of an algorithm."""
     if algo == "mairl":
-        from mairl_jax.runner import run
+        from mairl_jax.run.runner import run
 
         return run
     from mairl_jax.baselines import dispatch
@@ -335,8 +336,8 @@ def main(argv: list[str] | None = None) -> int:
     if "--list-envs" in argv:
         print("\n".join(list_envs()))
         return EXIT_OK
-    from mairl_jax import compile_cache
-    from mairl_jax.rundir import finished_summary
+    from mairl_jax.run import compile_cache
+    from mairl_jax.store.rundir import finished_summary
 
     prepared, code = checked(lambda: compile_cache.pop_flag(argv))
     if code:

@@ -230,7 +230,7 @@ class Config:
     run_dir: Optional[str] = None
     """Run directory (config.json, metrics.jsonl, checkpoints/, plots, summary.json). Default runs/<env>-<algo>-s<seed>."""
     demos: Optional[str] = None
-    """Expert demonstrations (npz). GridWorld generates them when unset; MuJoCo uses experiments/experts/<env>.npz."""
+    """Expert demonstrations (npz). GridWorld generates them when unset; MuJoCo uses mairl_jax/data/experts/<env>.npz."""
     demo_episodes: int = 1000
     """GridWorld: expert episodes to generate (or the most episodes to use from a file)."""
     demo_steps: int = 20

@@ -8,7 +8,7 @@ their choices without an entry (tyro checks them too, except for a default taken
 Rules that tie several fields together are `CROSS_RULES` (functions cfg -> message or None); among them the
 combinations that would silently do nothing (`--backend` on an env without physics, `--train.gradient` for an
 algorithm that is not pathwise, a preset GridWorld does not have, `--demo-steps` where the env keeps its own
-episode length, a `--reward-map` that is no .npy file). Sizes that cannot fit the device: mairl_jax/memory.py.
+episode length, a `--reward-map` that is no .npy file). Sizes that cannot fit the device: mairl_jax/run/memory.py.
 
 `check_inputs(cfg)` reads the input files a config names (--reward-map, --demos) the way the run will, so
 that a bad file is refused before the run directory is touched. `check_run_dir(path)` raises an OSError
@@ -356,7 +356,7 @@ def check_inputs(cfg: Config) -> None:
     if cfg.reward_map is None and cfg.demos is None:
         return
     from mairl_jax import data
-    from mairl_jax.inputs import make_env
+    from mairl_jax.run.inputs import make_env
 
     try:
         env = make_env(cfg)  # reads and checks the reward map

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from mairl_jax import cli, compile_cache, loop
+from mairl_jax import cli
+from mairl_jax.run import compile_cache, loop
 from mairl_jax.config import TrainConfig, preset_config
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -18,11 +18,13 @@ import jax
 import numpy as np
 import pytest
 
-from mairl_jax import data, normalizer
+from mairl_jax import data
+from mairl_jax.nets import normalizer
 from mairl_jax.config import preset_config
-from mairl_jax.policy import Policy
+from mairl_jax.nets.policy import Policy
+from mairl_jax.run.inputs import EXPERTS_DIR
 
-EXPERTS = Path(__file__).resolve().parent.parent / "experiments" / "experts"
+EXPERTS = EXPERTS_DIR
 DIMS = {"halfcheetah": (17, 6), "ant": (27, 8), "ur5_reach": (15, 6), "ur5_grasp": (21, 7)}
 
 

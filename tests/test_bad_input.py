@@ -15,8 +15,9 @@ import jax
 import pytest
 
 from envs import registry
-from mairl_jax import cli, data, sweep, validate
-from mairl_jax import runner as runner_module
+from mairl_jax import cli, data, validate
+from mairl_jax.sweep import command as sweep
+from mairl_jax.run import runner as runner_module
 from mairl_jax.baselines import dispatch
 from mairl_jax.config import Config, preset_config, to_dict
 from _fs import tree
@@ -42,7 +43,7 @@ def _existing_run(tmp: Path) -> None:
     (run / "checkpoints" / "step_20").mkdir(parents=True)
     (run / "checkpoints" / "step_20" / "meta.json").write_text("{}\n")
     cfg = dataclasses.replace(preset_config("gridworld", "tiny"), run_dir=str(run))
-    from mairl_jax import rundir as ckpt
+    from mairl_jax.store import rundir as ckpt
 
     ckpt.write_config(run, to_dict(cfg))
     (run / "metrics.jsonl").write_text('{"iteration": 20}\n')

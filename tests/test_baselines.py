@@ -14,12 +14,14 @@ import pytest
 
 from envs import gridworld as gw
 from envs.base import EnvSpec, EnvState, StepOut
-from mairl_jax import data, evaluate, normalizer
+from mairl_jax import data
+from mairl_jax.run import evaluate
+from mairl_jax.nets import normalizer
 from mairl_jax.baselines import adversarial_ppo as gail
 from mairl_jax.baselines import bc, dispatch, gan_gcl, mgail
 from mairl_jax.baselines.ppo import Ppo, gae, ppo_config
-from mairl_jax.policy import Policy
-from mairl_jax.inputs import expert_demos, make_env
+from mairl_jax.nets.policy import Policy
+from mairl_jax.run.inputs import expert_demos, make_env
 
 SUMMARY_KEYS = {"env", "algo", "reward_input", "seed", "iterations", "env_steps", "wall_s", "return_mean",
                 "return_std", "return_mean_action", "expert_return", "random_return", "normalized_return",
@@ -50,7 +52,7 @@ def _train(h: dispatch.Harness, iterations: int, seed: int = 0):
 
 
 def _recovery(world, learned) -> dict:
-    from mairl_jax.evaluate import reward_recovery
+    from mairl_jax.run.evaluate import reward_recovery
 
     return reward_recovery(world["env"].reward_map.ravel(), np.asarray(learned, np.float64), 0.9)
 

@@ -6,9 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mairl_jax import normalizer
+from mairl_jax.nets import normalizer
 from mairl_jax.config import PolicyConfig, from_dict, preset_config, to_dict
-from mairl_jax.policy import Policy, logistic_from_normal
+from mairl_jax.nets.policy import Policy, logistic_from_normal
 
 CFG = PolicyConfig(hidden=8, action_bound="auto", mean_frame="expert", binary_actions="env")
 
@@ -98,7 +98,7 @@ def test_ur5_grasp_expert_suction_is_plus_minus_one_for_a_bernoulli_policy(setti
     """The shipped expert commands suction +-0.5; the Bernoulli policy emits +-1, so its expert transitions carry
     the sign (what the env reads); the demonstrations themselves (and their digest) stay the file's."""
     from mairl_jax import data
-    from mairl_jax.inputs import EXPERTS_DIR, load_expert
+    from mairl_jax.run.inputs import EXPERTS_DIR, load_expert
 
     cfg = dataclasses.replace(preset_config("ur5_grasp", "tiny"), backend="native")
     cfg = dataclasses.replace(cfg, policy=dataclasses.replace(cfg.policy, binary_actions=setting))

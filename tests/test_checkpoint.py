@@ -1,4 +1,4 @@
-"""Tests for mairl_jax.checkpoint: digests, atomic saves, retention, fallback, configs."""
+"""Tests for mairl_jax.store.checkpoint: digests, atomic saves, retention, fallback, configs."""
 
 from __future__ import annotations
 
@@ -18,9 +18,9 @@ import numpy as np
 import optax
 import pytest
 
-from mairl_jax.checkpoint import CheckpointError, CheckpointStore, CheckpointWarning, CheckpointWriteError
-from mairl_jax.digest import state_digest
-from mairl_jax.rundir import ConfigMismatchError, check_config, write_config
+from mairl_jax.store.checkpoint import CheckpointError, CheckpointStore, CheckpointWarning, CheckpointWriteError
+from mairl_jax.store.digest import state_digest
+from mairl_jax.store.rundir import ConfigMismatchError, check_config, write_config
 
 # A failed orbax restore (the damage tests cause them on purpose) abandons
 # reads that finish later on TensorStore threads and report through
@@ -168,7 +168,7 @@ SAVE_SHARDED = """
 import sys
 import jax, jax.numpy as jnp, numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
-from mairl_jax.checkpoint import CheckpointStore
+from mairl_jax.store.checkpoint import CheckpointStore
 mesh = Mesh(np.array(jax.devices()), ("d",))
 state = {"x": jax.device_put(jnp.arange(8.0), NamedSharding(mesh, P("d"))),
          "key": jax.device_put(jax.random.PRNGKey(3), jax.devices()[1])}
@@ -200,7 +200,7 @@ def test_restore_rejects_target_with_other_dtype(store):
 
 
 def test_save_leaves_no_threads_running(store, monkeypatch):
-    import mairl_jax.checkpoint as ckpt
+    import mairl_jax.store.checkpoint as ckpt
 
     before = set(threading.enumerate())
     seen_at_sidecar = []
@@ -368,7 +368,7 @@ def test_failed_save_leaves_no_step(store, monkeypatch):
     def crash(*args, **kwargs):
         raise OSError("disk full")
 
-    monkeypatch.setattr("mairl_jax.checkpoint._atomic_write_text", crash)
+    monkeypatch.setattr("mairl_jax.store.checkpoint._atomic_write_text", crash)
     with pytest.raises(CheckpointWriteError, match="saving step 2 .* failed: OSError: disk full .step 1 stays the resume point"):
         store.save(2, make_state(2))
     assert store.steps() == [1]
@@ -381,8 +381,8 @@ def test_full_disk_is_one_line_and_the_previous_step_stays(store, monkeypatch, c
     step 1 still restores."""
     import errno
 
-    import mairl_jax.checkpoint as ckpt
-    from mairl_jax.orbax_tree import TreeCheckpointer
+    import mairl_jax.store.checkpoint as ckpt
+    from mairl_jax.store.orbax_tree import TreeCheckpointer
 
     store.save(1, make_state(1))
     capfd.readouterr()
@@ -468,7 +468,7 @@ def test_check_config_counts_a_key_the_file_predates_as_its_default(tmp_path):
 
 def test_a_run_dir_made_before_the_critic_section_is_taken_as_the_same_config(tmp_path):
     from mairl_jax.config import preset_config
-    from mairl_jax.rundir import prepare_run_dir, run_record
+    from mairl_jax.store.rundir import prepare_run_dir, run_record
 
     cfg = preset_config("gridworld", "tiny", run_dir=str(tmp_path))
     old = run_record(cfg)
@@ -480,8 +480,8 @@ def test_a_run_dir_made_before_the_critic_section_is_taken_as_the_same_config(tm
 
 def test_zero_size_leaves_round_trip(tmp_path):
     # brax states hold empty arrays (e.g. pipeline_state.act [N, 0]); Orbax alone refuses to save them.
-    from mairl_jax.checkpoint import CheckpointStore
-    from mairl_jax.digest import state_digest
+    from mairl_jax.store.checkpoint import CheckpointStore
+    from mairl_jax.store.digest import state_digest
     state = {"empty": jnp.zeros((4, 0)), "x": jnp.arange(3.0)}
     store = CheckpointStore(tmp_path / "c")
     store.save(1, state)

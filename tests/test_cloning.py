@@ -1,4 +1,4 @@
-"""Behavioural cloning of a Policy (mairl_jax/cloning.py) and MAIRL's optional warm start with it."""
+"""Behavioural cloning of a Policy (mairl_jax/core/cloning.py) and MAIRL's optional warm start with it."""
 import dataclasses
 
 import jax
@@ -7,11 +7,11 @@ import numpy as np
 
 from envs import registry
 from mairl_jax import data
-from mairl_jax.cloning import bc_loss
+from mairl_jax.core.cloning import bc_loss
 from mairl_jax.config import preset_config
-from mairl_jax.rollout import collect
+from mairl_jax.core.rollout import collect
 from mairl_jax.validate import check_config
-from mairl_jax.trainer import Mairl, airl_logits
+from mairl_jax.core.trainer import Mairl, airl_logits
 
 
 def _init(bc_steps: int, bc_weight: float = 0.0, expert_term_weight: float = 0.0):

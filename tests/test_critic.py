@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from mairl_jax import data, validate
-from mairl_jax.checkpoint import CheckpointStore
+from mairl_jax.store.checkpoint import CheckpointStore
 from mairl_jax.config import CriticConfig, preset_config
-from mairl_jax.critic import Critic, lambda_returns
-from mairl_jax.inputs import expert_demos, make_env
-from mairl_jax.trainer import Mairl
+from mairl_jax.nets.critic import Critic, lambda_returns
+from mairl_jax.run.inputs import expert_demos, make_env
+from mairl_jax.core.trainer import Mairl
 
 GAMMA, LAM = 0.9, 0.7
 
@@ -92,7 +92,7 @@ def test_trainer_fits_the_critic_and_reports_it(trained):
 
 def test_critic_changes_the_policy_update(trained):
     """The same state and rollout give another policy gradient with the critic than without it."""
-    from mairl_jax.rollout import collect
+    from mairl_jax.core.rollout import collect
 
     algo, _, state, _ = trained
     _, rollout = collect(algo.env, algo.policy, state.norm, state.policy_params, state.env_state,

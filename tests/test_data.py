@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from mairl_jax import data
+from mairl_jax.data import cli as data_cli
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 OBS_DIM, ACT_DIM = 3, 2
@@ -290,7 +291,7 @@ def test_cli_unknown_env_is_one_line_error(tmp_path, demos, capsys):
     # In-process (main() is what __main__ runs): a third interpreter start would cost seconds of jax import.
     good = tmp_path / "good.npz"
     data.save(good, demos)
-    assert data.main(["inspect", str(good), "--env", "no-such-env"]) == 2
+    assert data_cli.main(["inspect", str(good), "--env", "no-such-env"]) == 2
     out = capsys.readouterr()
     assert out.out == ""
     lines = out.err.splitlines()
@@ -331,12 +332,12 @@ def test_cli_inspect_checks_one_hot_for_a_discrete_env(tmp_path, capsys):
     episodes = gw.sample_episodes(gw.expert_policy(env), env, 0, 2, 4)
     good = data.from_episodes("gridworld", episodes)
     data.save(tmp_path / "good.npz", good)
-    assert data.main(["inspect", str(tmp_path / "good.npz"), "--env", "gridworld"]) == 0
+    assert data_cli.main(["inspect", str(tmp_path / "good.npz"), "--env", "gridworld"]) == 0
     act = good.act.copy()
     act[5] = 0.2  # a soft action: every entry 0.2
     data.save(tmp_path / "soft.npz", data.Demonstrations("gridworld", good.obs, act, good.rew, good.ep_len,
                                                          good.terminated))
     capsys.readouterr()
-    assert data.main(["inspect", str(tmp_path / "soft.npz"), "--env", "gridworld"]) == 2
+    assert data_cli.main(["inspect", str(tmp_path / "soft.npz"), "--env", "gridworld"]) == 2
     lines = capsys.readouterr().err.splitlines()
     assert len(lines) == 1 and "episode 1, field 'act': expected one-hot rows of length 5" in lines[0]

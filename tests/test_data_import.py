@@ -1,4 +1,4 @@
-"""Converters from imitation / Minari demonstrations to our npz (mairl_jax/data_import.py), on small files written
+"""Converters from imitation / Minari demonstrations to our npz (mairl_jax/data/importers.py), on small files written
 here in those libraries' layouts (with `datasets` / `h5py`; those tests skip where the packages are missing)."""
 import json
 import pickle
@@ -6,7 +6,9 @@ import pickle
 import numpy as np
 import pytest
 
-from mairl_jax import data, data_import
+from mairl_jax import data
+from mairl_jax.data import cli as data_cli
+from mairl_jax.data import importers as data_import
 
 OBS, ACT = 6, 2  # pointmass
 
@@ -29,7 +31,7 @@ def _imitation_npz(path, trajs, terminal, rews=True):
 
 
 def _run(argv, capsys):
-    rc = data.main(["import", *argv])
+    rc = data_cli.main(["import", *argv])
     return rc, capsys.readouterr()
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mairl_jax import cli
-from mairl_jax.diagnostics import pearson
+from mairl_jax.core.diagnostics import pearson
 
 DIAGNOSTICS = ("disc_acc_expert", "disc_acc_policy", "disc_logit_expert", "disc_logit_policy", "r_hat_corr",
                "f_corr", "policy_entropy", "model_err_1", "model_err_k", "grad_norm", "disc_grad_norm",

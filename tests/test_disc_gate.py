@@ -9,8 +9,8 @@ import pytest
 from envs import registry
 from mairl_jax import data
 from mairl_jax.config import preset_config
-from mairl_jax.discriminator import below_max_accuracy
-from mairl_jax.trainer import Mairl
+from mairl_jax.nets.discriminator import below_max_accuracy
+from mairl_jax.core.trainer import Mairl
 
 
 def test_gate_compares_the_mean_of_both_sides():

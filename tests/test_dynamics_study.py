@@ -90,7 +90,7 @@ def test_matched_models_are_within_ten_percent_and_an_mlp_learns_linear_dynamics
     obs, act = _linear_segments(n=8, length=30)
     eps = ds.Episodes([np.asarray(o) for o in obs], [np.asarray(a) for a in act], ["expert"] * 8)
     sp = ds.split(eps, 0.25, 10, 4, seed=1)
-    from mairl_jax import normalizer
+    from mairl_jax.nets import normalizer
     norm = normalizer.fit(sp.train.obs, sp.train.act, sp.train.next_obs)
     model = models["mlp"]
     params, curve = ds.train_model(model, sp, norm, jax.random.PRNGKey(0), updates=120, batch=32, lr=1e-2)

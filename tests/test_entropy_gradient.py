@@ -19,8 +19,8 @@ import pytest
 from scipy import integrate, stats
 
 from mairl_jax.config import PolicyConfig
-from mairl_jax.policy import Policy, censored_entropy
-from mairl_jax.rollout import PathwiseSpec, ReplayFns, model_objective
+from mairl_jax.nets.policy import Policy, censored_entropy
+from mairl_jax.core.rollout import PathwiseSpec, ReplayFns, model_objective
 from mairl_jax.types import Rollout
 
 POINTS = [(0.9, -2.0), (0.95, -3.0), (0.0, 0.0), (-0.9, -2.0), (1.5, -1.0)]

@@ -9,8 +9,8 @@ from envs import registry
 from experiments import gradient_variance as gv
 from mairl_jax import data
 from mairl_jax.config import preset_config
-from mairl_jax.rollout import PathwiseSpec, ReplayFns, model_objective
-from mairl_jax.trainer import Mairl
+from mairl_jax.core.rollout import PathwiseSpec, ReplayFns, model_objective
+from mairl_jax.core.trainer import Mairl
 from mairl_jax.types import Rollout
 
 # jitted once per objective: op-by-op vmap(grad(scan)) is many times slower than its compile

@@ -7,7 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from mairl_jax import data, data_import
+from mairl_jax import data
+from mairl_jax.data import cli as data_cli
+from mairl_jax.data import importers as data_import
 
 COPIES, FLIPS = 30, 16
 OBS, ACT = 6, 2  # pointmass
@@ -55,7 +57,7 @@ def _flip(data_bytes: bytes, rng) -> bytes:
 def _outcome(kind, src, named, out, capsys):
     """'accepted' | 'refused', asserting the contract of each; named: the path the error line must contain."""
     capsys.readouterr()  # drop what writing the source printed (datasets' progress bars)
-    rc = data.main(["import", kind, str(src), str(out), "--env", "pointmass", "--terminal", "truncation"]
+    rc = data_cli.main(["import", kind, str(src), str(out), "--env", "pointmass", "--terminal", "truncation"]
                    if kind == "imitation" else ["import", kind, str(src), str(out), "--env", "pointmass"])
     io = capsys.readouterr()
     assert "Traceback" not in io.err and rc in (0, 2), io.err
@@ -122,7 +124,7 @@ def test_a_crashing_reader_is_one_line(tmp_path, capsys, monkeypatch):
     src = tmp_path / "hf"
     src.mkdir()
     (src / "data-00000-of-00001.arrow").write_bytes(b"\0" * 64)
-    rc = data.main(["import", "imitation", str(src), str(tmp_path / "o.npz"), "--env", "pointmass"])
+    rc = data_cli.main(["import", "imitation", str(src), str(tmp_path / "o.npz"), "--env", "pointmass"])
     err = capsys.readouterr().err
     assert rc == 2 and err == f"error: cannot read {src}: the reader crashed (signal 11, SIGSEGV)\n"
 

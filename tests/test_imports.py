@@ -6,13 +6,18 @@ project's own packages (`mairl_jax`, `envs`, `experiments`) are edges; third-par
 packages) are not. `from pkg import name` is an edge to `pkg.name` when that is a module, else to `pkg`. Not
 seen: imports built at run time (`importlib.import_module(f"...")`) and `if TYPE_CHECKING:` blocks (never run).
 
-Layers, from the bottom; a module may import its own layer or any layer below it, never one above:
+Layers, from the bottom; a module may import its own layer or any layer below it, never one above (a module's
+layer is that of the longest prefix in LAYERS):
 
-  0  envs                     the environments; imports nothing of mairl_jax or experiments
-  1  mairl_jax (library)      everything of mairl_jax that is not listed under 2
-  2  mairl_jax entry points   mairl_jax.cli and the seed sweep (mairl_jax.sweep, mairl_jax.sweep_args): the
-                              command lines, which nothing of the library imports
-  3  experiments              scripts and benchmarks; nothing of mairl_jax or envs imports them
+  0  envs                                   the environments; imports nothing of mairl_jax or experiments
+  1  mairl_jax.{types,config,variants}      settings and shared types
+     mairl_jax.nets, mairl_jax.store        the learned functions; the run directory on disk
+  2  mairl_jax.core, mairl_jax.data         the jitted MAIRL step; demonstrations
+  3  mairl_jax.run                          one run on the host (loop, inputs, evaluation, logging, plots)
+  4  mairl_jax.validate, mairl_jax.baselines (with the algorithm registry), mairl_jax.algos
+  5  mairl_jax.cli, mairl_jax.reuse         the command line; using a finished run
+  6  mairl_jax.sweep                        many seeds: above the single-run command line it reuses
+  7  experiments                            scripts and benchmarks; nothing of mairl_jax or envs imports them
 
 Run `python tests/test_imports.py` to print the graph's circles and upward imports.
 """
@@ -24,15 +29,20 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("envs", "mairl_jax", "experiments")
-# Layer 2: the command-line entry points of mairl_jax (matched as the module or a submodule of it).
-ENTRY_POINTS = ("mairl_jax.cli", "mairl_jax.sweep", "mairl_jax.sweep_args")
+LAYERS = {
+    "envs": 0,
+    "mairl_jax": 1, "mairl_jax.types": 1, "mairl_jax.config": 1, "mairl_jax.variants": 1, "mairl_jax.nets": 1,
+    "mairl_jax.store": 1,
+    "mairl_jax.core": 2, "mairl_jax.data": 2,
+    "mairl_jax.run": 3,
+    "mairl_jax.validate": 4, "mairl_jax.baselines": 4, "mairl_jax.algos": 4,
+    "mairl_jax.cli": 5, "mairl_jax.reuse": 5,
+    "mairl_jax.sweep": 6,
+    "experiments": 7,
+}
 # Circles known and owned elsewhere: members -> why. test_no_import_cycles fails on any other circle, and on an
 # entry here that is gone (delete it then), so the list can only shrink.
-KNOWN_CYCLES = {
-    ("mairl_jax.data", "mairl_jax.data_import"):
-        "`python -m mairl_jax.data import ...`: data.main imports data_import.main (lazily), data_import uses "
-        "data.from_episodes / save / summary; ends when the demo CLI sits above both (LAYOUT.md's data/cli)",
-}
+KNOWN_CYCLES: dict[tuple[str, ...], str] = {}
 
 
 def project_modules() -> dict[str, Path]:
@@ -97,15 +107,12 @@ def import_graph() -> dict[str, dict[str, int]]:
 
 
 def layer(module: str) -> int:
-    """0 envs, 1 mairl_jax library, 2 mairl_jax entry points, 3 experiments (see the module docstring)."""
-    top = module.split(".")[0]
-    if top == "envs":
-        return 0
-    if top == "experiments":
-        return 3
-    if any(module == e or module.startswith(e + ".") for e in ENTRY_POINTS):
-        return 2
-    return 1
+    """The layer of the longest prefix of `module` in LAYERS (see the module docstring)."""
+    parts = module.split(".")
+    for n in range(len(parts), 0, -1):
+        if ".".join(parts[:n]) in LAYERS:
+            return LAYERS[".".join(parts[:n])]
+    raise KeyError(f"{module}: no layer in LAYERS (add its package)")
 
 
 def components(graph: dict[str, dict[str, int]]) -> list[list[str]]:
@@ -192,7 +199,7 @@ def test_graph_is_read():
     graph = import_graph()
     assert {"envs.registry", "envs.gridworld", "mairl_jax.data", "mairl_jax.cli", "mairl_jax.sweep"} <= set(graph)
     assert "envs.base" in graph["envs.gridworld"]
-    assert "mairl_jax.data" in graph["mairl_jax.inputs"]
+    assert "mairl_jax.data" in graph["mairl_jax.run.inputs"]
     assert sum(len(d) for d in graph.values()) > 100
 
 

@@ -1,15 +1,8 @@
-"""Tests of mairl_jax.metrics: Pearson, EPIC invariances and range, normalised return."""
+"""Tests of mairl_jax.run.metrics: Pearson, EPIC invariances and range, normalised return."""
 import numpy as np
 import pytest
 
-from mairl_jax.metrics import (
-    canonicalize,
-    epic_distance,
-    normalized_return,
-    pearson,
-    shaped,
-    state_reward_to_sas,
-)
+from mairl_jax.run.metrics import canonicalize, epic_distance, normalized_return, pearson, shaped, state_reward_to_sas
 
 S, A, GAMMA = 25, 5, 0.9
 

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from mairl_jax.config import DiscConfig, DynamicsConfig, PolicyConfig
-from mairl_jax.discriminator import AirlDiscriminator, bce_loss, generator_reward, logit
-from mairl_jax.dynamics import DynamicsModel
-from mairl_jax.policy import Policy
+from mairl_jax.nets.discriminator import AirlDiscriminator, bce_loss, generator_reward, logit
+from mairl_jax.nets.dynamics import DynamicsModel
+from mairl_jax.nets.policy import Policy
 
 
 def _constant_disc(b_g, b_h, gamma):
@@ -99,7 +99,7 @@ def test_censored_gaussian_is_a_distribution_on_the_box():
 
 def _frame_policies(act_std):
     """(framed, unframed) policies and their params from one key, for an expert with action std act_std [2]."""
-    from mairl_jax import normalizer
+    from mairl_jax.nets import normalizer
 
     acts = jnp.stack([0.1 + act_std * s for s in (-1.0, 1.0)])  # mean 0.1, std act_std per dimension
     norm = normalizer.fit(jnp.zeros((2, 3)), acts, jnp.zeros((2, 3)))
@@ -154,7 +154,7 @@ def test_configs_saved_without_mean_frame_load_unframed_and_presets_frame_contin
 
 
 def test_auto_bound_clips_the_dimensions_where_the_expert_is_at_the_bound_and_squashes_the_rest():
-    from mairl_jax import normalizer
+    from mairl_jax.nets import normalizer
 
     expert_act = jnp.array([[1.0, 0.3], [-0.2, -0.4], [0.5, 0.1]])  # dim 0 reaches +1, dim 1 is interior
     norm = normalizer.fit(jnp.zeros((3, 4)), expert_act, jnp.zeros((3, 4)))

@@ -17,9 +17,9 @@ pytest.importorskip("brax")
 from conftest import FAST_COMPILE  # noqa: E402
 from envs import registry  # noqa: E402
 from mairl_jax import data  # noqa: E402
-from mairl_jax.checkpoint import CheckpointStore  # noqa: E402
+from mairl_jax.store.checkpoint import CheckpointStore  # noqa: E402
 from mairl_jax.config import preset_config  # noqa: E402
-from mairl_jax.trainer import Mairl  # noqa: E402
+from mairl_jax.core.trainer import Mairl  # noqa: E402
 
 
 def _fake_expert(spec, episodes=2, steps=10, seed=0):

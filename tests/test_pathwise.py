@@ -8,11 +8,11 @@ import pytest
 from jax.flatten_util import ravel_pytree
 
 from mairl_jax.config import DiscConfig, DynamicsConfig, PolicyConfig
-from mairl_jax.discriminator import AirlDiscriminator
-from mairl_jax.dynamics import DynamicsModel
-from mairl_jax.normalizer import fit
-from mairl_jax.policy import Policy
-from mairl_jax.rollout import PathwiseSpec, model_objective, network_fns
+from mairl_jax.nets.discriminator import AirlDiscriminator
+from mairl_jax.nets.dynamics import DynamicsModel
+from mairl_jax.nets.normalizer import fit
+from mairl_jax.nets.policy import Policy
+from mairl_jax.core.rollout import PathwiseSpec, model_objective, network_fns
 from mairl_jax.types import Rollout
 
 T, N, DO, DA, GAMMA, ALPHA = 5, 3, 3, 2, 0.9, 0.1
@@ -139,7 +139,7 @@ def test_model_mode_values_are_the_real_states():
 def test_imagined_mode_keeps_the_gradient_where_the_state_is_clipped():
     """Imagined states are clipped to the expert range in value only: with every prediction outside that range,
     a reward of s' alone still gives the policy a gradient (a plain clip would make it exactly zero)."""
-    from mairl_jax.rollout import ReplayFns
+    from mairl_jax.core.rollout import ReplayFns
 
     policy, dyn, disc, pp, dp, cp, norm, rollout = _setup()
     narrow = norm.replace(obs_lo=jnp.full((DO,), 50.0), obs_hi=jnp.full((DO,), 51.0))  # nothing lies inside
@@ -169,7 +169,7 @@ def _discount_rollout():
 def test_discount_restart_weights(discount_restart):
     """model_objective = the hand sum of gamma^k r_t, k counted from the last episode start (`episode`) or the
     last start or cut of the state gradient (`block`, truncation 3: the first step of each block weighs 1)."""
-    from mairl_jax.rollout import ReplayFns
+    from mairl_jax.core.rollout import ReplayFns
 
     class UnitNorm:
         delta_std = 1.0
@@ -195,8 +195,8 @@ def test_sim_objective_discount_restart(discount_restart):
     """sim mode on pointmass (alpha = 0): J = the hand sum of gamma^k f_t over the returned rollout, k restarting at
     episode ends and, with `block`, every `truncation` steps."""
     from envs import pointmass as pm
-    from mairl_jax.discriminator import batch_f
-    from mairl_jax.rollout import sim_objective
+    from mairl_jax.nets.discriminator import batch_f
+    from mairl_jax.core.rollout import sim_objective
 
     env = pm.PointMass(episode_length=4)
     do, da = env.spec.obs_dim, env.spec.act_dim

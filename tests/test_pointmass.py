@@ -6,7 +6,8 @@ import pytest
 
 from envs import pointmass as pm
 from envs import registry
-from mairl_jax import data, evaluate
+from mairl_jax import data
+from mairl_jax.run import evaluate
 
 L = 10  # short episodes keep the tests fast; the protocol does not depend on the length
 

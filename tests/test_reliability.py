@@ -1,4 +1,4 @@
-"""Every algorithm with a training loop, and the sweep, through the one host loop (mairl_jax.loop), on tiny
+"""Every algorithm with a training loop, and the sweep, through the one host loop (mairl_jax.run.loop), on tiny
 GridWorld runs, IN PROCESS (cli.main / sweep.main, as the CLI calls them; tests/test_run.py has the
 subprocess SIGTERM / SIGKILL cases where the process itself is the point):
 
@@ -25,7 +25,8 @@ from typing import NamedTuple
 import pytest
 
 from conftest import SLOW
-from mairl_jax import cli, sweep
+from mairl_jax import cli
+from mairl_jax.sweep import command as sweep
 
 ITERATIONS, CHUNK = 20, 5
 BASE = ("--env", "gridworld", "--preset", "tiny", "--seed", "0", "--train.iterations", str(ITERATIONS),

@@ -1,4 +1,4 @@
-"""mairl_jax.reward / mairl_jax.actor: the README example runs on a real (tiny) run dir; the loaded reward is the
+"""mairl_jax.reuse.reward / mairl_jax.reuse.actor: the README example runs on a real (tiny) run dir; the loaded reward is the
 one the trainer used; the loaded policy reproduces the run's own evaluation; baselines' run dirs load too."""
 import dataclasses
 import functools
@@ -10,12 +10,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mairl_jax import actor, evaluate, inputs, loop, reward, runner
+from mairl_jax.reuse import actor, reward
+from mairl_jax.run import evaluate, inputs, loop, runner
 from mairl_jax.baselines import dispatch
 from mairl_jax.config import preset_config
-from mairl_jax.rollout import collect, network_fns
-from mairl_jax.saved_run import RunDirError, open_run
-from mairl_jax.trainer import Mairl
+from mairl_jax.core.rollout import collect, network_fns
+from mairl_jax.reuse.saved_run import RunDirError, open_run
+from mairl_jax.core.trainer import Mairl
 
 ROOT = Path(__file__).resolve().parent.parent
 README_RUN = "runs/pointmass-mairl-s0"  # the run dir the README example names (relative to the cwd)
@@ -152,8 +153,8 @@ def _critic_reward(cfg, env, state, obs, act, next_obs, term, logp):
     """The reward gail.AdversarialPpo.update hands PPO, from the baseline's own critic."""
     from mairl_jax.baselines import adversarial_ppo as gail
     from mairl_jax.baselines import gan_gcl
-    from mairl_jax.discriminator import AirlDiscriminator
-    from mairl_jax.policy import Policy
+    from mairl_jax.nets.discriminator import AirlDiscriminator
+    from mairl_jax.nets.policy import Policy
 
     policy = Policy(cfg.policy, env.spec.act_dim, env.spec.discrete)
     if cfg.algo == "gail":
@@ -202,7 +203,7 @@ def _tree(root: Path) -> dict:
 def test_loading_never_writes_into_the_run_dir_and_skips_a_damaged_newest_step(tmp_path):
     """A damaged newest step is skipped for the older good one, not renamed: the run dir is left as it was (a
     read-only run dir loads too)."""
-    from mairl_jax.digest import state_digest
+    from mairl_jax.store.digest import state_digest
 
     cfg, env_obj, harness, state = _init_run(tmp_path, "mairl", "gridworld", "s")
     run = Path(cfg.run_dir)
@@ -228,11 +229,11 @@ def test_loading_never_writes_into_the_run_dir_and_skips_a_damaged_newest_step(t
 def test_sweep_dirs_load_a_seed_and_name_the_seed_dirs(tmp_path):
     """A sweep's seed dir loads that seed's slice of the grid point's vmapped checkpoint; the grid point itself is
     one line naming its seed dirs."""
-    from mairl_jax import sweep as sweep_module
-    from mairl_jax.digest import state_digest
-    from mairl_jax.rundir import prepare_run_dir
-    from mairl_jax.sweep_args import GridPoint, parse_args
-    from mairl_jax.sweep_program import SeedSweep
+    from mairl_jax.sweep import command as sweep_module
+    from mairl_jax.store.digest import state_digest
+    from mairl_jax.store.rundir import prepare_run_dir
+    from mairl_jax.sweep.flags import GridPoint, parse_args
+    from mairl_jax.sweep.program import SeedSweep
 
     args = parse_args(["--seeds", "2", "--run-dir", str(tmp_path / "sw"), "--env", "gridworld", "--preset", "tiny",
                        "--demo-episodes", "4"])

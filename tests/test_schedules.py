@@ -7,7 +7,7 @@ import pytest
 
 from envs import registry
 from mairl_jax.config import preset_config
-from mairl_jax.trainer import Mairl
+from mairl_jax.core.trainer import Mairl
 
 
 def _step_sizes(decay: str, which: int, steps: int):

@@ -1,4 +1,4 @@
-"""The demonstrations shipped in experiments/experts/ load, match their env's dimensions, and agree with their meta."""
+"""The demonstrations shipped in mairl_jax/data/experts/ load, match their env's dimensions, and agree with their meta."""
 import json
 from pathlib import Path
 
@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from mairl_jax import data
+from mairl_jax.run.inputs import EXPERTS_DIR
 
-EXPERTS = Path(__file__).resolve().parent.parent / "experiments" / "experts"
+EXPERTS = EXPERTS_DIR
 # obs / action sizes of brax's envs (contact forces excluded); asserted against BraxEnv in tests/test_brax_envs.py
 DIMS = {"halfcheetah": (17, 6), "ant": (27, 8)}
 

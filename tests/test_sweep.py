@@ -45,7 +45,7 @@ def _record(algo, state) -> dict[str, np.ndarray]:
     import jax
     import jax.numpy as jnp
 
-    from mairl_jax import evaluate
+    from mairl_jax.run import evaluate
 
     n, a = algo.env.spec.obs_dim, algo.env.spec.act_dim
     eye = jnp.eye(n)
@@ -70,8 +70,8 @@ def _save(path: Path, per_seed: dict[int, dict]) -> None:
 
 def _setup(cfg):
     from mairl_jax import data
-    from mairl_jax.inputs import expert_demos, make_env
-    from mairl_jax.trainer import Mairl
+    from mairl_jax.run.inputs import expert_demos, make_env
+    from mairl_jax.core.trainer import Mairl
 
     env = make_env(cfg)
     return Mairl(cfg, env), data.to_transitions(expert_demos(cfg, env))
@@ -83,8 +83,8 @@ def _worker_sweep(out: Path) -> None:
 
     import jax
 
-    from mairl_jax import checkpoint as ckpt
-    from mairl_jax import sweep
+    from mairl_jax.store import checkpoint as ckpt
+    from mairl_jax.sweep import command as sweep
 
     assert len(jax.devices()) == DEVICES
     timings = {}
@@ -109,10 +109,10 @@ def _worker_single(out: Path) -> None:
     """SEEDS single runs (runner.run) and the unsharded vmap (all seeds on one device); final states as npz."""
     import jax
 
-    from mairl_jax import checkpoint as ckpt
+    from mairl_jax.store import checkpoint as ckpt
     from mairl_jax.cli import parse
-    from mairl_jax.runner import run
-    from mairl_jax.sweep import SeedSweep
+    from mairl_jax.run.runner import run
+    from mairl_jax.sweep.command import SeedSweep
 
     timings = {}
     singles = {}
@@ -275,7 +275,7 @@ def test_rerun_resumes_and_reproduces(runs):
 # --------------------------------------------------------------------------------------------------------------
 
 def test_grid_points_product_names_and_errors():
-    from mairl_jax import sweep
+    from mairl_jax.sweep import command as sweep
 
     points = sweep.grid_points(["train.entropy_weight=0.1,1.0", "disc.lr=1e-3,3e-4"])
     assert [p.name for p in points] == [
@@ -289,7 +289,7 @@ def test_grid_points_product_names_and_errors():
 
 
 def test_point_config_applies_overrides(tmp_path):
-    from mairl_jax import sweep
+    from mairl_jax.sweep import command as sweep
 
     args = sweep.parse_args(["--seeds", "2", "--run-dir", str(tmp_path), "--grid", "train.num_envs=8", *ARGS])
     assert args.seeds == 2 and args.cli_argv == tuple(ARGS)
@@ -302,7 +302,7 @@ def test_point_config_applies_overrides(tmp_path):
 
 
 def test_bad_arguments_exit_2(capsys):
-    from mairl_jax import sweep
+    from mairl_jax.sweep import command as sweep
 
     assert sweep.main(["--seeds", "2", "--seed", "3"]) == 2
     assert sweep.main(["--env", "gridworld"]) == 2
@@ -312,7 +312,7 @@ def test_bad_arguments_exit_2(capsys):
 
 
 def test_padded_count_and_aggregate():
-    from mairl_jax import sweep
+    from mairl_jax.sweep import command as sweep
 
     assert [sweep.padded_count(s, 4) for s in (1, 3, 4, 5, 8)] == [4, 4, 4, 8, 8]
     assert sweep.padded_count(5, 1) == 5
@@ -324,7 +324,7 @@ def test_padded_count_and_aggregate():
 
 
 def test_cluster_detection():
-    from mairl_jax import sweep
+    from mairl_jax.sweep import command as sweep
 
     assert sweep.cluster_detected({}) is None
     slurm = {"SLURM_JOB_ID": "1", "SLURM_STEP_NODELIST": "n[1-2]", "SLURM_PROCID": "0", "SLURM_LOCALID": "0"}

@@ -172,7 +172,7 @@ def test_sample_efficiency_verdicts():
 
 # ------------------------------------------------------------------------------------ the table from runs (--reuse)
 def _fake_run(rdir, cfg, scale, steps=(800, 1600, 2400)):
-    from mairl_jax.rundir import run_record
+    from mairl_jax.store.rundir import run_record
 
     rdir.mkdir(parents=True, exist_ok=True)
     (rdir / "config.json").write_text(json.dumps(run_record(cfg)))

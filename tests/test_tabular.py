@@ -10,9 +10,9 @@ from envs.gridworld import (
     soft_value_iteration,
     transition_table,
 )
-from mairl_jax import plots
+from mairl_jax.run import plots
 from mairl_jax.baselines.tabular import episodes_to_indices, lp_irl, maxent_irl
-from mairl_jax.metrics import epic_distance, pearson, state_reward_to_sas
+from mairl_jax.run.metrics import epic_distance, pearson, state_reward_to_sas
 
 
 @pytest.fixture(scope="module")

@@ -162,7 +162,7 @@ def test_tiny_end_to_end(tmp_path):
     demos = data.load(tmp_path / "halfcheetah.npz", obs_dim=17, act_dim=6, env="halfcheetah")
     assert demos.num_episodes == 2 and demos.ep_len.tolist() == [20, 20] and not demos.terminated.any()
     meta = json.loads((tmp_path / "halfcheetah_meta.json").read_text())
-    # The keys experiments/train_expert.py writes (mairl_jax.runner and table2 read expert/random_return).
+    # The keys experiments/train_expert.py writes (mairl_jax.run.runner and table2 read expert/random_return).
     for k in ("env", "backend", "expert_return", "random_return", "episodes", "episode_length", "demo_file",
               "demo_file_bytes", "params_file", "html_file", "ppo", "eval_curve", "wall_s", "device", "versions",
               "tiny", "seed"):

@@ -5,10 +5,12 @@ import numpy as np
 
 from envs import gridworld as gw
 from experiments import transfer
-from mairl_jax import data, evaluate, reward
+from mairl_jax import data
+from mairl_jax.run import evaluate
+from mairl_jax.reuse import reward
 from mairl_jax.config import preset_config
-from mairl_jax.saved_run import SavedRun
-from mairl_jax.trainer import Mairl
+from mairl_jax.reuse.saved_run import SavedRun
+from mairl_jax.core.trainer import Mairl
 
 WALL = (2, 7, 12)
 

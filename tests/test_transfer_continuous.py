@@ -75,10 +75,10 @@ def test_heavy_variant_changes_one_step_and_a_factor_one_rebuild_does_not(native
 
 
 def test_relabel_reward_equals_the_loaded_reward_function(native_pair):
-    from mairl_jax import reward
+    from mairl_jax.reuse import reward
     from mairl_jax.config import preset_config
-    from mairl_jax.discriminator import AirlDiscriminator
-    from mairl_jax.normalizer import fit
+    from mairl_jax.nets.discriminator import AirlDiscriminator
+    from mairl_jax.nets.normalizer import fit
 
     _, env = native_pair
     cfg = preset_config("halfcheetah", "tiny", reward_input="s")
@@ -125,7 +125,7 @@ def test_script_end_to_end_tiny(tmp_path):
 def test_pathwise_learner_keeps_the_source_reward_frozen(tmp_path, monkeypatch):
     """--learner pathwise: MAIRL's trainer re-trains on the changed env with D's parameters exactly the source's."""
     from experiments import transfer_continuous as tc
-    from mairl_jax.saved_run import open_run
+    from mairl_jax.reuse.saved_run import open_run
 
     seen = {}
     real = tc.train_pathwise

@@ -14,10 +14,11 @@ from conftest import ROOT
 from envs import registry, ur5
 from envs import ur5_kinematics as kin
 from mairl_jax import data
+from mairl_jax.run.inputs import EXPERTS_DIR
 
 if str(ROOT) not in sys.path:  # experiments/ is not an installed package
     sys.path.insert(0, str(ROOT))
-EXPERTS = ROOT / "experiments" / "experts"
+EXPERTS = EXPERTS_DIR
 DIMS = {"ur5_reach": (15, 6), "ur5_grasp": (21, 7)}
 SLOW = pytest.mark.skipif(not os.environ.get("MAIRL_SLOW_TESTS"), reason="slow (set MAIRL_SLOW_TESTS=1)")
 
@@ -92,7 +93,7 @@ def test_suction_attaches_carries_and_releases():
 @pytest.mark.parametrize("name", sorted(DIMS))
 def test_scripted_expert_succeeds_and_reward_is_success(name):
     from experiments import ur5_expert
-    from mairl_jax import evaluate
+    from mairl_jax.run import evaluate
 
     env = registry.make(name, backend="native")
     assert (env.spec.obs_dim, env.spec.act_dim, env.spec.episode_length) == (*DIMS[name], 100)
@@ -132,7 +133,7 @@ def test_normaliser_floor_puts_exploring_transitions_at_unit_scale():
     transitions' (normalizer.FLOOR_FRACTION): the centre stays the expert's, no std shrinks, the action std
     becomes a quarter of the box's 1/sqrt(3), and exploring transitions sit a few stds out instead of tens; a
     floor below the expert's stds changes nothing."""
-    from mairl_jax import normalizer
+    from mairl_jax.nets import normalizer
 
     env = registry.make("ur5_reach", backend="native")
     expert = data.to_transitions(data.load(EXPERTS / "ur5_reach.npz", obs_dim=15, act_dim=6, env="ur5_reach"))

@@ -80,7 +80,7 @@ def test_bad_input_is_one_line_and_exit_code_2(tmp_path, capsys):
 
 def test_scripted_expert_end_to_end(tmp_path, capsys):
     """The CLI path (env from --env, rollout, the env's success, table, JSON) on 4 episodes of the reach expert,
-    whose success the env reports as 1 (experiments/experts/ur5_reach_meta.json: 500 / 500)."""
+    whose success the env reports as 1 (mairl_jax/data/experts/ur5_reach_meta.json: 500 / 500)."""
     out = tmp_path / "expert.json"
     assert uf.main(["expert", "--env", "ur5_reach", "--episodes", "4", "--seed", "0", "--out", str(out)]) == 0
     assert "mode" in capsys.readouterr().out

@@ -22,9 +22,11 @@ import numpy as np
 import pytest
 
 from envs import registry
-from mairl_jax import cli, memory, sweep
-from mairl_jax import runner as runner_module
-from mairl_jax.rundir import run_record, write_config
+from mairl_jax import cli
+from mairl_jax.run import memory
+from mairl_jax.sweep import command as sweep
+from mairl_jax.run import runner as runner_module
+from mairl_jax.store.rundir import run_record, write_config
 from _fs import tree
 
 registry.names()
@@ -235,7 +237,7 @@ def test_user_case_is_one_line_with_its_exit_code_and_leaves_the_run_as_it_was(c
 
 def test_a_refused_second_run_leaves_the_first_ones_new_files_alone(tmp_path, capsys, monkeypatch, request):
     """The refused process must not roll back what the running one wrote after the refused one looked."""
-    from mairl_jax import rundir
+    from mairl_jax.store import rundir
 
     _locked(tmp_path, request)
     run = tmp_path / "run"
@@ -252,7 +254,7 @@ def test_a_refused_second_run_leaves_the_first_ones_new_files_alone(tmp_path, ca
 
 
 def test_lock_is_released_when_the_holder_is_killed(tmp_path):
-    from mairl_jax import rundir
+    from mairl_jax.store import rundir
 
     run = _fake_run(tmp_path)
     proc = subprocess.Popen([sys.executable, "-c", HOLDER, str(run / ".lock")], stdout=subprocess.PIPE, text=True)
@@ -268,7 +270,7 @@ def test_lock_is_released_when_the_holder_is_killed(tmp_path):
 def test_full_disk_at_a_checkpoint_is_one_line_and_the_previous_step_stays(tmp_path, capsys, monkeypatch):
     """ENOSPC while saving step 20 of a 20-iteration run whose step 10 was saved: exit 4, one line, no traceback;
     step 10 is the resume point."""
-    from mairl_jax.checkpoint import CheckpointStore
+    from mairl_jax.store.checkpoint import CheckpointStore
 
     real = CheckpointStore._write_staged
 

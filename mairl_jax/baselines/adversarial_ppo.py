@@ -23,16 +23,17 @@ import optax
 from flax import struct
 
 from envs.base import Env
-from mairl_jax import evaluate, normalizer
+from mairl_jax.run import evaluate
+from mairl_jax.nets import normalizer
 from mairl_jax.baselines.dispatch import Harness, bind_data, run_loop, start
 from mairl_jax.baselines.ppo import Ppo, PpoState, ppo_config
 from mairl_jax.baselines.gail_discriminator import GailDiscriminator, gail_loss
 from mairl_jax.config import Config, DiscConfig, env_family
-from mairl_jax.data import sample as sample_expert
-from mairl_jax.discriminator import AirlDiscriminator, below_max_accuracy, generator_reward, perturb
-from mairl_jax.optim import guarded_step
-from mairl_jax.policy import Policy
-from mairl_jax.trainer import disc_loss as airl_disc_loss
+from mairl_jax.data.demos import sample as sample_expert
+from mairl_jax.nets.discriminator import AirlDiscriminator, below_max_accuracy, generator_reward, perturb
+from mairl_jax.core.optim import guarded_step
+from mairl_jax.nets.policy import Policy
+from mairl_jax.core.trainer import disc_loss as airl_disc_loss
 from mairl_jax.types import Rollout, Transitions
 
 sg = jax.lax.stop_gradient

@@ -14,14 +14,15 @@ import optax
 from flax import struct
 
 from envs.base import Env
-from mairl_jax import evaluate, normalizer
+from mairl_jax.run import evaluate
+from mairl_jax.nets import normalizer
 from mairl_jax.baselines.dispatch import Harness, bind_data, run_loop, start
-from mairl_jax.cloning import bc_loss
+from mairl_jax.core.cloning import bc_loss
 from mairl_jax.config import Config
-from mairl_jax.data import sample as sample_expert
-from mairl_jax.normalizer import Normalizer
-from mairl_jax.optim import guarded_step
-from mairl_jax.policy import Policy
+from mairl_jax.data.demos import sample as sample_expert
+from mairl_jax.nets.normalizer import Normalizer
+from mairl_jax.core.optim import guarded_step
+from mairl_jax.nets.policy import Policy
 from mairl_jax.types import Transitions
 
 # (algo, env or family, preset) -> {section: {field: value}} (see dispatch.with_preset)

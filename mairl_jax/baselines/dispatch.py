@@ -19,9 +19,9 @@ import inspect
 from typing import Callable
 
 from mairl_jax.config import Config, env_family, preset_config
-from mairl_jax.inputs import load_expert
-from mairl_jax.loop import Harness, train
-from mairl_jax.rundir import prepare_run_dir
+from mairl_jax.run.inputs import load_expert
+from mairl_jax.run.loop import Harness, train
+from mairl_jax.store.rundir import prepare_run_dir
 
 # algo -> module under mairl_jax.baselines exposing run(cfg) -> summary
 _MODULES = {
@@ -66,7 +66,7 @@ def with_preset(cfg: Config) -> Config:
 def harness_for(cfg: Config, env, demos, expert) -> Harness:
     """The Harness of cfg.algo: MAIRL's (runner.harness) or a baseline module's `harness` (ValueError if none)."""
     if cfg.algo == "mairl":
-        from mairl_jax import runner
+        from mairl_jax.run import runner
 
         return runner.harness(cfg, env, expert)
     build = getattr(importlib.import_module(f"mairl_jax.baselines.{_MODULES[cfg.algo]}"), "harness", None)

@@ -13,8 +13,8 @@ import jax
 import jax.numpy as jnp
 
 from mairl_jax.config import DiscConfig
-from mairl_jax.discriminator import bce_loss, disc_metrics, input_grad_penalty
-from mairl_jax.networks import MLP
+from mairl_jax.nets.discriminator import bce_loss, disc_metrics, input_grad_penalty
+from mairl_jax.nets.networks import MLP
 from mairl_jax.types import Transitions
 
 

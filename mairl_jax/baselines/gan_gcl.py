@@ -28,11 +28,11 @@ from mairl_jax.baselines.dispatch import Harness, run_loop, start
 from mairl_jax.baselines.adversarial_ppo import PRESETS as _GAIL_PRESETS
 from mairl_jax.baselines.adversarial_ppo import adversarial_harness
 from mairl_jax.config import Config, DiscConfig, env_family
-from mairl_jax.demo_format import Demonstrations
-from mairl_jax.discriminator import bce_loss, disc_metrics, generator_reward
-from mairl_jax.networks import MLP
-from mairl_jax.policy import Policy
-from mairl_jax.loop import RunError
+from mairl_jax.data.format import Demonstrations
+from mairl_jax.nets.discriminator import bce_loss, disc_metrics, generator_reward
+from mairl_jax.nets.networks import MLP
+from mairl_jax.nets.policy import Policy
+from mairl_jax.run.loop import RunError
 from mairl_jax.types import Rollout
 
 sg = jax.lax.stop_gradient

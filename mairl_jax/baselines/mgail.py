@@ -16,9 +16,9 @@ import jax
 from mairl_jax.baselines.dispatch import Harness, run_loop, start
 from mairl_jax.baselines.gail_discriminator import GailDiscriminator, gail_loss
 from mairl_jax.config import Config
-from mairl_jax.runner import trainer_harness
-from mairl_jax.state import TrainState
-from mairl_jax.trainer import Mairl
+from mairl_jax.run.runner import trainer_harness
+from mairl_jax.core.state import TrainState
+from mairl_jax.core.trainer import Mairl
 from mairl_jax.types import Transitions
 
 # MAIRL's GridWorld preset otherwise (64 envs x 20 steps, K_D = 5, K_F = 2). alpha = 0.15: the GAIL reward

@@ -25,10 +25,10 @@ from flax import struct
 
 from envs.base import Env, EnvState
 from mairl_jax.config import Config
-from mairl_jax.networks import MLP
-from mairl_jax.normalizer import Normalizer
-from mairl_jax.policy import Policy
-from mairl_jax.rollout import collect
+from mairl_jax.nets.networks import MLP
+from mairl_jax.nets.normalizer import Normalizer
+from mairl_jax.nets.policy import Policy
+from mairl_jax.core.rollout import collect
 from mairl_jax.types import Rollout
 
 # reward_fn(obs [T, N, do], act [T, N, da], next_obs [T, N, do], term [T, N], logp [T, N]) -> [T, N]

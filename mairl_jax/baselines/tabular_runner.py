@@ -17,12 +17,12 @@ from flax import struct
 
 from envs import gridworld as gw
 from envs import registry
-from mairl_jax import evaluate
+from mairl_jax.run import evaluate
 from mairl_jax.baselines import tabular
 from mairl_jax.baselines.dispatch import start
 from mairl_jax.config import Config
-from mairl_jax.logging import JsonlSink
-from mairl_jax.loop import Harness, RunError, finalize
+from mairl_jax.run.logging import JsonlSink
+from mairl_jax.run.loop import Harness, RunError, finalize
 
 MAXENT_ITERS = 200  # tabular.maxent_irl's default number of Adam steps
 

@@ -1,0 +1,1 @@
+"""The learned functions: networks, normalizer, policy, critic, discriminator, attention dynamics model."""

@@ -1,0 +1,1 @@
+"""Using a finished run: its saved state, the recovered reward, the trained policy."""

@@ -1,0 +1,1 @@
+"""The run directory on disk: atomic files, digests, Orbax checkpoints, the run-dir guard."""

@@ -1,0 +1,229 @@
+"""The run directory around the checkpoints: `prepare_dir` creates it, locks it and guards its config.json.
+
+    <run_dir>/config.json     the config the run was made with (`write_config`); a rerun with another config is
+                              refused with the diff (`check_config`, ConfigMismatchError) unless --force-new,
+                              except a raised train.iterations (EXTENDABLE): the run continues from its last
+                              checkpoint; `finished_summary` tells a rerun of a finished run that it has nothing to do.
+                              Where the run dir is (run_dir, spelled `DIR/`, `DIR/./x` or moved) is not part of
+                              what is compared (NOT_COMPARED): a run dir is its identity, not its spelling
+    <run_dir>/.lock           flock'ed by the process that runs in it (`lock`), for the whole run; the OS releases it
+                              when the process ends, kill -9 included; a second process is refused (RunDirBusyError)
+    <run_dir>/checkpoints/    checkpoint.CheckpointStore
+    <run_dir>/metrics.jsonl, summary.json, ...   the run's outputs (cleared by --force-new)
+"""
+from __future__ import annotations
+
+import dataclasses
+import errno
+import fcntl
+import json
+import os
+import re
+import shutil
+from pathlib import Path
+from typing import Any, Optional
+
+from mairl_jax.config import Config, to_dict
+from mairl_jax.store.fsio import atomic_write_text, one_line
+
+_CONFIG = "config.json"
+_MISSING = object()
+EXTENDABLE = ("train.iterations",)  # config keys a rerun may raise: the run goes on from its last checkpoint
+NOT_COMPARED = ("run_dir", "config.run_dir")  # where a run is (a single run's, a sweep point's record) is not what
+_LOCK = ".lock"
+_STEP = re.compile(r"^step_\d+$")
+_HELD: dict[str, int] = {}  # resolved run dir -> the fd of its flock'ed .lock (this process)
+
+
+class ConfigMismatchError(ValueError):
+    """A run directory was made with another config; the message holds a diff."""
+
+
+class RunDirBusyError(OSError):
+    """Another process holds the run directory's lock (errno EBUSY; one line through cli.io_message)."""
+
+
+def lock(run_dir: str | os.PathLike) -> None:
+    """Takes run_dir/.lock (fcntl.flock, exclusive, non-blocking) for the rest of the run, or raises RunDirBusyError.
+
+    Held until `release` (the CLI releases at the end of a run) or the process ends (the OS drops it, kill -9
+    included). Re-entrant within a process: a sweep's point and seed dirs, a rerun in the same process."""
+    key = os.path.realpath(run_dir)
+    if key in _HELD:
+        return
+    path = Path(key) / _LOCK
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as e:
+        holder = _holder(fd)
+        os.close(fd)
+        if e.errno not in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+            raise
+        raise RunDirBusyError(errno.EBUSY, f"in use by another run{holder}; wait for it to end or choose another "
+                                           "--run-dir", str(run_dir)) from None
+    os.ftruncate(fd, 0)
+    os.write(fd, f"{os.getpid()}\n".encode())
+    _HELD[key] = fd
+
+
+def _holder(fd: int) -> str:
+    """' (pid N)' of the process that wrote the lock file, if it did."""
+    try:
+        pid = os.pread(fd, 32, 0).decode().strip()
+    except OSError:
+        return ""
+    return f" (pid {pid})" if pid.isdigit() else ""
+
+
+def release(run_dir: str | os.PathLike | None = None) -> None:
+    """Releases the lock of run_dir (None: every lock this process holds)."""
+    keys = list(_HELD) if run_dir is None else [os.path.realpath(run_dir)]
+    for key in keys:
+        fd = _HELD.pop(key, None)
+        if fd is not None:
+            os.close(fd)  # closing the only descriptor drops the flock
+
+
+def has_checkpoint(run_dir: str | os.PathLike) -> bool:
+    """run_dir/checkpoints holds a committed step (contents not verified)."""
+    ckpt = Path(run_dir) / "checkpoints"
+    try:
+        return any(_STEP.match(p.name) and p.is_dir() for p in ckpt.iterdir())
+    except OSError:
+        return False
+
+
+def write_config(run_dir: str | os.PathLike, config: dict) -> None:
+    """Write `config` to run_dir/config.json (sorted keys, indent 2), atomically."""
+    text = json.dumps(config, sort_keys=True, indent=2) + "\n"
+    atomic_write_text(Path(run_dir) / _CONFIG, text)
+
+
+def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
+    """Nested dicts to {'a.b': value}; an empty dict stays a value of its own."""
+    flat = {}
+    for key, value in d.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict) and value:
+            flat.update(_flatten(value, name + "."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def _show(value: Any) -> str:
+    """A config value as it should read in a diff line."""
+    if value is _MISSING:
+        return "missing"
+    if isinstance(value, str):
+        return value
+    return json.dumps(value, sort_keys=True)
+
+
+def _raised(old: Any, new: Any) -> bool:
+    numbers = tuple(type(x) in (int, float) for x in (old, new))
+    return all(numbers) and new > old
+
+
+def config_defaults(prefix: str = "") -> dict[str, Any]:
+    """{prefix + dotted key: value} of every Config field's dataclass default (JSON values): what a key that a
+    saved config.json predates loads as (config.from_dict)."""
+    return {prefix + k: v for k, v in _flatten(json.loads(json.dumps(to_dict(Config())))).items()}
+
+
+def check_config(run_dir: str | os.PathLike, config: dict, extendable: tuple[str, ...] = (),
+                 missing_as: Optional[dict] = None, ignore: tuple[str, ...] = NOT_COMPARED) -> dict[str, tuple]:
+    """Raise ConfigMismatchError if run_dir/config.json differs from `config`, except for raised `extendable` keys.
+
+    Both sides are compared after a JSON round trip (so tuples equal lists);
+    the message lists every differing dotted key as ``old -> new``. A key the
+    saved file lacks counts as its value in `missing_as` ({dotted key: value}, e.g.
+    config_defaults(): fields added after the run was made). A missing
+    config.json passes. Keys in `ignore` (default NOT_COMPARED: where the run
+    dir is) are not compared. Returns {dotted key: (old, new)} of the extendable
+    keys whose value `config` raises (nothing else may differ then).
+    """
+    path = Path(run_dir) / _CONFIG
+    if not path.exists():
+        return {}
+    try:
+        saved = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as e:
+        raise ConfigMismatchError(
+            f"run dir {run_dir} has an unreadable {_CONFIG} ({one_line(e)}); use --force-new to start over"
+        ) from e
+    if not isinstance(saved, dict):
+        raise ConfigMismatchError(f"run dir {run_dir} has an unreadable {_CONFIG} (a JSON {type(saved).__name__}, "
+                                  "not a config object); move it away, or use --force-new to start over")
+    current = json.loads(json.dumps(config))
+    if saved == current:
+        return {}
+    new = _flatten(current)
+    defaults = {key: value for key, value in (missing_as or {}).items() if key in new}  # not keys the record omits
+    old = {**defaults, **_flatten(saved)}
+    changed = {key: (old.get(key, _MISSING), new.get(key, _MISSING)) for key in old.keys() | new.keys()
+               if old.get(key, _MISSING) != new.get(key, _MISSING) and key not in ignore}
+    if not changed:
+        return {}
+    if all(key in extendable and _raised(*values) for key, values in changed.items()):
+        return changed
+    lines = [f"  {key}: {_show(was)} -> {_show(now)}" for key, (was, now) in sorted(changed.items())]
+    raise ConfigMismatchError(
+        f"run dir {run_dir} was made with another config (use --force-new to start over):\n" + "\n".join(lines)
+    )
+
+
+def prepare_dir(run_dir, record: dict, force_new: bool, outputs=("metrics.jsonl", "summary.json"),
+                write: bool = True, extendable: tuple[str, ...] = (), missing_as: Optional[dict] = None) -> Path:
+    """Creates run_dir and locks it (`lock`, when `write`: the process that writes it); refuses a changed `record`
+    (config.json) unless force_new, which clears the old run, or the change only raises `extendable` keys (then
+    the run is extended: config.json takes the new values). missing_as: see check_config."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if write:
+        lock(run_dir)
+    if force_new:
+        shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)
+        for name in (_CONFIG, *outputs):
+            (run_dir / name).unlink(missing_ok=True)
+    raised = check_config(run_dir, record, extendable, missing_as)
+    if raised:
+        print(extending_message(run_dir, raised), flush=True)
+    if write:
+        write_config(run_dir, record)
+    return run_dir
+
+
+def extending_message(run_dir: Path, raised: dict[str, tuple]) -> str:
+    """What an extended run says: where it continues from (truthfully: no checkpoint left means iteration 0)."""
+    what = ", ".join(f"{key} {old} -> {new}" for key, (old, new) in sorted(raised.items()))
+    if has_checkpoint(run_dir):
+        return f"extending the run in {run_dir}: {what} (continuing from its last checkpoint)"
+    return (f"extending the run in {run_dir}: {what}; but {run_dir / 'checkpoints'} holds no checkpoint (deleted?), "
+            "so training starts again from iteration 0")
+
+
+def run_record(cfg: Config) -> dict:
+    """What config.json of a single run holds: the config (force_new is how to run, not what)."""
+    return to_dict(dataclasses.replace(cfg, force_new=False))
+
+
+def prepare_run_dir(cfg: Config) -> Path:
+    """The run dir of one run (config.json = run_record); a raised train.iterations extends it; see prepare_dir."""
+    return prepare_dir(cfg.run_dir, run_record(cfg), cfg.force_new, extendable=EXTENDABLE, missing_as=config_defaults())
+
+
+def finished_summary(cfg: Config) -> Optional[dict]:
+    """summary.json of cfg.run_dir when it holds a run of exactly cfg that finished all cfg.train.iterations
+    (a rerun has nothing to do); None otherwise (no run, another config, stopped early, --force-new)."""
+    run_dir = Path(cfg.run_dir)
+    if cfg.force_new or not (run_dir / "summary.json").is_file():
+        return None
+    try:
+        check_config(run_dir, run_record(cfg), missing_as=config_defaults())
+        summary = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
+    except (ConfigMismatchError, OSError, ValueError):
+        return None  # the run itself reports what is wrong
+    done = isinstance(summary, dict) and isinstance(summary.get("iterations"), int)
+    return summary if done and summary["iterations"] >= cfg.train.iterations else None
