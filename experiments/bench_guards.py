@@ -1,12 +1,14 @@
 """The wall-clock budget of the pointmass learning guards (tests/test_continuous_learning.py), as a benchmark.
 
-    python -m experiments.bench_guards [--cases mairl_sa,gail] [--budget-s 90] [--out FILE.json]
+    python -m experiments.bench_guards [--cases mairl_sa,gail] [--budget-s 90] [--out FILE.json] [--root DIR]
 
 Each case trains once through the CLI in this process (the `cpu` preset, 300 iterations = 240k env steps) and
 prints its wall seconds (training loop incl. compile, summary.json's wall_s) next to the budget of the issue
 (90 s on the 2-core CI machine) and its normalized returns. The tests assert the returns and the budget in
 iterations / env steps only: a wall-clock time depends on the machine and on what else runs on it, so it is
 measured here, on an idle machine, and never decides whether a test passes.
+tests/test_continuous_learning.py runs this script in a subprocess (with --root, to read each run's summary.json)
+at XLA's default optimisation level: 300 iterations are cheaper there than at the suite's fast-compile flags.
 Exit code: 0 (the numbers are a report; `over_budget` in the JSON says which cases took longer).
 """
 from __future__ import annotations
@@ -46,7 +48,7 @@ def run_case(name: str, root: Path) -> dict:
     s = json.loads((run_dir / "summary.json").read_text())
     return {"case": name, "exit_code": 0, "wall_s": s["wall_s"], "call_wall_s": total,
             "normalized_return_mean_action": s["normalized_return_mean_action"],
-            "normalized_return": s["normalized_return"], "env_steps": s["env_steps"]}
+            "normalized_return": s["normalized_return"], "iterations": s["iterations"], "env_steps": s["env_steps"]}
 
 
 def main(args: list[str] | None = None) -> int:
@@ -54,6 +56,7 @@ def main(args: list[str] | None = None) -> int:
     p.add_argument("--cases", default=",".join(CASES), help="comma-separated case names")
     p.add_argument("--budget-s", type=float, default=BUDGET_S)
     p.add_argument("--out", default=None, help="write the results as JSON here")
+    p.add_argument("--root", default=None, help="keep the run dirs here (<root>/<case>; default: a temporary dir)")
     a = p.parse_args(args)
     names = [n for n in a.cases.split(",") if n]
     unknown = [n for n in names if n not in CASES]
@@ -61,8 +64,10 @@ def main(args: list[str] | None = None) -> int:
         p.error(f"unknown case(s) {', '.join(unknown)}; choose from {', '.join(CASES)}")
     results = []
     with tempfile.TemporaryDirectory() as tmp:
+        root = Path(a.root or tmp)
+        root.mkdir(parents=True, exist_ok=True)
         for name in names:
-            r = run_case(name, Path(tmp))
+            r = run_case(name, root)
             results.append(r)
             wall = r.get("wall_s")
             shown = "failed" if wall is None else (f"{wall:.1f} s (budget {a.budget_s:.0f} s"

@@ -8,7 +8,8 @@ through `python -m mairl_jax.cli` in a subprocess of their own (a checkpoint eve
 uninterrupted reference run gives the summary's `state_digest` and the run's duration. Each trial (cases taken
 in turn) starts the same command in a fresh run dir, sends SIGKILL at one moment, then runs the same command again
 until it exits 0 (resumed from whatever the kill left: no checkpoint, a torn save, a half-written finalize), and
-compares the summary's state_digest with the reference's. The moments, in turn:
+compares the summary's state_digest with the reference's (and that metrics.jsonl has each iteration once, up to
+the last). The moments, in turn:
 
     random     uniformly within the reference run's duration (start-up, compile, training, finalize)
     save       the moment a checkpoint save is under way (a `.staging-*` dir exists in checkpoints/)
@@ -85,6 +86,16 @@ def _last_iteration(run_dir: Path) -> int:
         return -1
 
 
+def _rows_ok(run_dir: Path, total: int) -> bool:
+    """metrics.jsonl after the resume: iterations strictly increasing (no row of the killed run duplicated or left
+    past the checkpoint resumed from), the last one the run's last iteration."""
+    try:
+        its = [json.loads(line)["iteration"] for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    except (OSError, ValueError, KeyError):
+        return False
+    return bool(its) and all(a < b for a, b in zip(its, its[1:])) and its[-1] == total
+
+
 def _saving(run_dir: Path) -> bool:
     try:
         return any(p.name.startswith(".staging-") for p in (run_dir / "checkpoints").iterdir())
@@ -150,9 +161,11 @@ def trial(i: int, case: str, moment: str, ref: dict, root: Path, env: dict, rng)
     digest = _digest(run_dir)
     leftovers = [p.name for p in (run_dir / "checkpoints").iterdir() if p.name.startswith((".staging-", ".trash-"))] \
         if (run_dir / "checkpoints").is_dir() else []
-    ok = code == 0 and digest is not None and digest == ref["state_digest"] and not leftovers
+    rows_ok = _rows_ok(run_dir, int(CASES[case][CASES[case].index("--train.iterations") + 1]))
+    ok = code == 0 and digest is not None and digest == ref["state_digest"] and not leftovers and rows_ok
+    resumed = "resumed from iteration" in log.read_text(errors="replace")
     return {"trial": i, "case": case, "moment": moment, **kill, "resume_exit_code": code, "digest_equal":
-            digest == ref["state_digest"], "leftovers": leftovers, "ok": ok}
+            digest == ref["state_digest"], "leftovers": leftovers, "rows_ok": rows_ok, "resumed": resumed, "ok": ok}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -10,7 +10,8 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 # Expensive compiles (MJX sim gradients, whole-script runs) run only with MAIRL_SLOW_TESTS=1: the CI suite's budget.
 SLOW = pytest.mark.skipif(not os.environ.get("MAIRL_SLOW_TESTS"), reason="slow (set MAIRL_SLOW_TESTS=1)")
-CACHE = ROOT / ".jax_cache"
+# MAIRL_TEST_CACHE=<dir>: another (e.g. empty) cache directory, to measure the suite's cold-cache (fresh clone) cost.
+CACHE = Path(os.environ.get("MAIRL_TEST_CACHE") or ROOT / ".jax_cache")
 # In this process too: many tests build the same tiny program again (a new harness is a new jit), so after the
 # first compile the others load it from disk.
 jax.config.update("jax_compilation_cache_dir", str(CACHE))
@@ -18,6 +19,16 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 # Test-only jit options: XLA's cheapest CPU optimisation level compiles MJX programs ~30% faster; run speed is
 # irrelevant to the tests that use it.
 FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
+
+
+def default_opt_env() -> dict:
+    """cli_env() without the Makefile's fast-compile XLA flags: XLA's default optimisation level, for a subprocess
+    that runs many iterations (there compiling more costs less than running slower programs)."""
+    env = cli_env()
+    flags = [f for f in env.get("XLA_FLAGS", "").split()
+             if f.split("=", 1)[0].lstrip("-") not in FAST_COMPILE]
+    env["XLA_FLAGS"] = " ".join(flags)
+    return env
 
 
 def cli_env() -> dict:

@@ -77,11 +77,11 @@ sys.exit(code)
 """
 
 
-def _run_counted(tmp_path, run_dir: str, cache: str) -> dict:
+def _run_counted(tmp_path, run_dir: str, cache: str, *extra: str) -> dict:
     env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
     env.update(JAX_PLATFORMS="cpu", JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
     argv = ["--env", "gridworld", "--preset", "tiny", "--train.iterations", "20", "--train.eval-episodes", "8",
-            "--run-dir", str(tmp_path / run_dir), "--compile-cache", cache]
+            "--run-dir", str(tmp_path / run_dir), "--compile-cache", cache, *extra]
     out = subprocess.run([sys.executable, "-c", _WORKER, *argv], cwd=ROOT, env=env, capture_output=True, text=True,
                          timeout=900)
     assert out.returncode == 0, out.stderr[-2000:]
@@ -95,7 +95,9 @@ def test_second_run_loads_every_program_from_the_cache(tmp_path):
     assert first["misses"] > 0 and any(cache.iterdir())
     second = _run_counted(tmp_path, "b", str(cache))  # same config, another run dir: nothing to compile
     assert second["misses"] == 0 and second["hits"] >= first["misses"], (first, second)
-    off = _run_counted(tmp_path, "c", "off")
+    # `off` is algorithm-independent (compile_cache.enable, before any algorithm is built): BC, the cheapest
+    # training loop to compile, whose programs would count misses (min compile time 0) were a cache on
+    off = _run_counted(tmp_path, "c", "off", "--algo", "bc")
     assert off["hits"] == 0 and off["misses"] == 0
 
 

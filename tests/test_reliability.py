@@ -171,3 +171,7 @@ def test_kill_9_at_random_moments_resumes_to_the_same_state(tmp_path):
     assert [r["moment"] for r in record["results"]] == ["random", "save", "finalize"]
     saves = [r for r in record["results"] if r["moment"] == "save"]
     assert all(r["killed"] and r["moment_reached"] for r in saves), saves
+    # killed after a checkpoint (seed 0: the 2nd save; the last chunk): resumed from it, each metrics row once
+    # (tests/test_run.py's SIGKILL-after-the-first-checkpoint case is slow-only for this)
+    later = [r for r in record["results"] if r["moment"] in ("save", "finalize")]
+    assert all(r["resumed"] and r["rows_ok"] for r in later), later

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import ROOT, cli_command, cli_env
+from conftest import ROOT, SLOW, cli_command, cli_env
 
 SHORT = ("--env", "gridworld", "--preset", "tiny", "--train.iterations", "40", "--train.iters-per-chunk", "10",
          "--train.checkpoint-every", "1")
@@ -67,6 +67,11 @@ def test_same_seed_same_digest_other_seed_differs(run_cli, straight, tmp_path):
     assert _summary(tmp_path / "s0")["state_digest"] == _summary(straight)["state_digest"]
 
 
+# Slow-only (MAIRL_SLOW_TESTS=1), for the CI budget: tests/test_reliability.py::test_kill_9_at_random_moments_...
+# SIGKILLs the same CLI (GridWorld tiny MAIRL, 40 iterations, chunks of 10, a checkpoint each) in a subprocess
+# after a checkpoint (during the 2nd save, after the last chunk) and checks the resume: "resumed from iteration",
+# the reference state_digest, each metrics.jsonl iteration once up to the last (experiments/kill_resume.py).
+@SLOW
 def test_killed_run_resumes_to_the_same_state(run_cli, straight, tmp_path):
     _kill_after_first_checkpoint(tmp_path, signal.SIGKILL)
     assert list((tmp_path / "checkpoints").glob("step_*"))
