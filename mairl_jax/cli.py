@@ -60,12 +60,13 @@ def parse(argv: list[str]) -> Config:
         # Literal value that equals the default it was given, so `--preset foo` would silently run `paper`.
         raise ValueError(f"--preset {known.preset}: must be one of {', '.join(PRESETS)}")
     preset = known.preset or auto_preset(known.env)
+    from mairl_jax import algos
     from mairl_jax.baselines import dispatch
 
-    default = preset_config(known.env, preset)
-    if known.algo in dispatch.ALGOS:  # a baseline's own preset is the default, so command-line flags win over it
-        default = dispatch.config_for(known.algo, known.env, preset)
-    cfg = tyro.cli(Config, default=default, args=argv, description=__doc__)
+    algos.get(known.algo)  # checked here too: the defaults below are the algorithm's (one line for an unknown name)
+    # the algorithm's own preset is the default, so command-line flags win over it
+    default = dispatch.config_for(known.algo, known.env, preset)
+    cfg = tyro.cli(Config, default=default, args=argv, description=f"{__doc__}\nAlgorithms (--algo): {', '.join(algos.names())}")
     if cfg.run_dir is None:
         cfg = dataclasses.replace(cfg, run_dir=f"runs/{cfg.env}-{cfg.algo}-s{cfg.seed}")
     return cfg
@@ -320,11 +321,7 @@ def checked(fn):
 
 
 def runner_for(algo: str):
-    """run(cfg) -> summary of an algorithm."""
-    if algo == "mairl":
-        from mairl_jax.run.runner import run
-
-        return run
+    """run(cfg) -> summary of a registered algorithm."""
     from mairl_jax.baselines import dispatch
 
     return dispatch.runner_for(algo)

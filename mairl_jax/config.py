@@ -217,8 +217,8 @@ class TrainConfig:
 class Config:
     env: str = "gridworld"
     """Environment name (gridworld, halfcheetah, ant)."""
-    algo: Literal["mairl", "mgail", "bc", "gail", "airl", "gan_gcl", "maxent_irl", "lp_irl"] = "mairl"
-    """Algorithm."""
+    algo: str = "mairl"
+    """Algorithm: a name registered in mairl_jax/algos.py (`Algorithms (--algo)` above lists them)."""
     seed: int = 0
     """Training seed: the run depends on it alone."""
     reward_input: Literal["s", "s,a"] = "s"

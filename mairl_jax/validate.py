@@ -24,6 +24,7 @@ import typing
 from pathlib import Path
 from typing import Any, Callable, Optional
 
+from mairl_jax import algos
 from mairl_jax.config import Config
 
 Predicate = Callable[[Any], bool]
@@ -87,6 +88,7 @@ SEED_MAX = 2**32 - 1  # jax.random.PRNGKey keeps 32 bits: 2**32 would silently b
 # Every numeric field (and the free-form strings with a known set of values). One line per field.
 FIELDS: dict[str, tuple[Predicate, Any]] = {
     "env": one_of(_env_names),
+    "algo": one_of(algos.names),  # the registry's names at check time (an algorithm registered later counts)
     "seed": int_between(0, SEED_MAX),
     "demo_episodes": int_at_least(1),
     "demo_steps": int_at_least(1),
@@ -208,24 +210,33 @@ def _heads_rule(cfg: Config) -> Optional[str]:
     return None
 
 
+def _pathwise(algo: str) -> bool:
+    """The algorithm reads train.gradient, policy.bc_weight and critic.kind (the registry's PATHWISE)."""
+    return algos.supports(algo, algos.PATHWISE)
+
+
+def _pathwise_names() -> str:
+    return " / ".join(algos.supporting(algos.PATHWISE))
+
+
 def _bc_weight_rule(cfg: Config) -> Optional[str]:
-    if cfg.policy.bc_weight > 0 and (cfg.algo not in ("mairl", "mgail") or cfg.train.gradient == "sim"):
-        return (f"--policy.bc-weight {cfg.policy.bc_weight}: only for --algo mairl / mgail with --train.gradient "
-                f"model or imagined (got {cfg.algo}, {cfg.train.gradient})")
+    if cfg.policy.bc_weight > 0 and (not _pathwise(cfg.algo) or cfg.train.gradient == "sim"):
+        return (f"--policy.bc-weight {cfg.policy.bc_weight}: only for --algo {_pathwise_names()} with "
+                f"--train.gradient model or imagined (got {cfg.algo}, {cfg.train.gradient})")
     return None
 
 
 def _expert_term_rule(cfg: Config) -> Optional[str]:
-    if cfg.policy.expert_term_weight > 0 and cfg.algo != "mairl":
-        return (f"--policy.expert-term-weight {cfg.policy.expert_term_weight}: only for --algo mairl (AIRL's D with "
-                f"log pi in its logit; got {cfg.algo})")
+    if cfg.policy.expert_term_weight > 0 and not algos.supports(cfg.algo, algos.EXPERT_TERM):
+        return (f"--policy.expert-term-weight {cfg.policy.expert_term_weight}: only for --algo "
+                f"{' / '.join(algos.supporting(algos.EXPERT_TERM))} (AIRL's D with log pi in its logit; got {cfg.algo})")
     return None
 
 
 def _critic_rule(cfg: Config) -> Optional[str]:
-    if cfg.critic.kind != "none" and (cfg.algo not in ("mairl", "mgail") or cfg.train.gradient == "sim"):
-        return (f"--critic.kind {cfg.critic.kind}: only for --algo mairl / mgail with --train.gradient model or "
-                f"imagined (got {cfg.algo}, {cfg.train.gradient})")
+    if cfg.critic.kind != "none" and (not _pathwise(cfg.algo) or cfg.train.gradient == "sim"):
+        return (f"--critic.kind {cfg.critic.kind}: only for --algo {_pathwise_names()} with --train.gradient model "
+                f"or imagined (got {cfg.algo}, {cfg.train.gradient})")
     if cfg.critic.kind != "none" and cfg.train.gamma >= 1.0:
         return f"--critic.kind {cfg.critic.kind}: needs --train.gamma below 1 (got {cfg.train.gamma})"
     return None
@@ -234,7 +245,6 @@ def _critic_rule(cfg: Config) -> Optional[str]:
 # --- combinations that would do nothing: refused rather than silently ignored ------------------------------------
 PURE_JAX_ENVS = ("pointmass",)  # continuous envs whose factory takes `backend` but has no physics engine
 GRIDWORLD_PRESETS = ("paper", "tiny")  # the presets the GridWorld family defines (others would run `paper`)
-PATHWISE_ALGOS = ("mairl", "mgail")  # the algorithms that read train.gradient
 GRIDWORLD_MAX_STEPS = 1000  # a 5x5 grid's soft-optimal expert mixes within ~25 steps
 
 
@@ -252,9 +262,9 @@ def _backend_rule(cfg: Config) -> Optional[str]:
 
 
 def _gradient_rule(cfg: Config) -> Optional[str]:
-    if cfg.train.gradient == "model" or cfg.algo in PATHWISE_ALGOS:
+    if cfg.train.gradient == "model" or _pathwise(cfg.algo):
         return None
-    return (f"--train.gradient {cfg.train.gradient}: only --algo {' / '.join(PATHWISE_ALGOS)} take a pathwise "
+    return (f"--train.gradient {cfg.train.gradient}: only --algo {_pathwise_names()} take a pathwise "
             f"gradient; {cfg.algo} ignores it")
 
 

@@ -15,7 +15,7 @@ import jax
 import pytest
 
 from envs import registry
-from mairl_jax import cli, data, validate
+from mairl_jax import algos, cli, data, validate
 from mairl_jax.sweep import command as sweep
 from mairl_jax.run import runner as runner_module
 from mairl_jax.baselines import dispatch
@@ -183,7 +183,7 @@ def test_every_numeric_config_field_has_a_range():
     assert not stale, f"validate.FIELDS names fields that Config does not have: {stale}"
 
 
-ALGOS = typing.get_args(typing.get_type_hints(Config)["algo"])
+ALGOS = tuple(algos.names())
 
 
 @pytest.mark.parametrize("algo", ALGOS)

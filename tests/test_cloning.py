@@ -128,13 +128,14 @@ def test_expert_term_is_mairls_default_on_continuous_envs_only():
     """MAIRL's continuous presets but `paper` switch the expert term on at the game's weight; GridWorld, the baselines (through
     their own presets and the CLI) and an explicit 0 (the paper's MAIRL) leave it off, and every one validates."""
     from mairl_jax import cli
+    from mairl_jax import algos
     from mairl_jax.baselines import dispatch
 
     for env, preset in (("pointmass", "cpu"), ("ur5_grasp", "ours"), ("halfcheetah", "tiny"), ("ant", "gpu")):
         assert preset_config(env, preset).policy.expert_term_weight == 1.0, (env, preset)
     for env in ("gridworld", "ur5_grasp", "halfcheetah"):  # the paper's MAIRL has no expert term
         assert preset_config(env, "paper").policy.expert_term_weight == 0.0, env
-    for algo in sorted(set(dispatch.ALGOS) - {"mairl"}):
+    for algo in sorted(set(algos.names()) - {"mairl"}):
         cfg = dispatch.config_for(algo, "pointmass", "cpu")
         assert cfg.policy.expert_term_weight == 0.0, algo
         check_config(cfg)

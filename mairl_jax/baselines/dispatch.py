@@ -1,4 +1,6 @@
-"""The baselines' registry (`runner_for(algo)`, `harness_for(cfg, ...)`) and their presets.
+"""Every algorithm's entry points by name (`runner_for(algo)`, `harness_for(cfg, ...)`) and the baselines' presets.
+
+The names and modules are the registry's (mairl_jax/algos.py): this module only imports `AlgoInfo.module`.
 
 Every baseline is a `loop.Harness` trained by the one host loop (`loop.train`, as MAIRL in `runner.run`);
 its runner is `run(cfg) -> summary dict` and writes the same run directory as `runner.run`:
@@ -18,36 +20,33 @@ import importlib
 import inspect
 from typing import Callable
 
+from mairl_jax import algos
 from mairl_jax.config import Config, env_family, preset_config
 from mairl_jax.run.inputs import load_expert
 from mairl_jax.run.loop import Harness, train
 from mairl_jax.store.rundir import prepare_run_dir
 
-# algo -> module under mairl_jax.baselines exposing run(cfg) -> summary
-_MODULES = {
-    "bc": "bc", "gail": "adversarial_ppo", "airl": "adversarial_ppo", "mgail": "mgail", "gan_gcl": "gan_gcl",
-    "maxent_irl": "tabular_runner", "lp_irl": "tabular_runner",
-}
-ALGOS = tuple(_MODULES)
+
+def module_of(algo: str):
+    """The module of a registered algorithm (ValueError, one line, for an unknown name)."""
+    if algo not in algos.REGISTRY:  # the API's message (the CLI says `--algo X: must be one of ...` before this)
+        raise ValueError(f"unknown baseline algo {algo!r} (choose from {', '.join(algos.names())})")
+    return importlib.import_module(algos.REGISTRY[algo].module)
 
 
 def runner_for(algo: str) -> Callable[[Config], dict]:
-    """The run(cfg) -> summary function of a baseline algorithm."""
-    if algo not in _MODULES:
-        raise ValueError(f"unknown baseline algo {algo!r} (choose from {', '.join(ALGOS)})")
-    module = importlib.import_module(f"mairl_jax.baselines.{_MODULES[algo]}")
-    return module.run  # cfg comes from config_for (the CLI builds it so), so flags given by the user win
+    """The run(cfg) -> summary function of an algorithm."""
+    return module_of(algo).run  # cfg comes from config_for (the CLI builds it so), so flags given by the user win
 
 
 def config_for(algo: str, env: str = "gridworld", preset: str = "paper", **top) -> Config:
-    """The effective Config of a baseline: MAIRL's preset_config with the baseline's preset applied."""
+    """The effective Config of an algorithm: MAIRL's preset_config with the algorithm's preset (if any) applied."""
     return with_preset(preset_config(env, preset, algo=algo, **top))
 
 
 def with_preset(cfg: Config) -> Config:
-    """Applies the baseline preset of (cfg.algo, cfg.env, cfg.preset) to the fields still at MAIRL's default."""
-    module = importlib.import_module(f"mairl_jax.baselines.{_MODULES[cfg.algo]}")
-    presets = getattr(module, "PRESETS", {})
+    """Applies the preset of (cfg.algo, cfg.env, cfg.preset) to the fields still at MAIRL's default."""
+    presets = getattr(module_of(cfg.algo), "PRESETS", {})
     kind = env_family(cfg.env)
     overrides = presets.get((cfg.algo, cfg.env, cfg.preset)) or presets.get((cfg.algo, cfg.env, "*")) or \
         presets.get((cfg.algo, kind, cfg.preset)) or presets.get((cfg.algo, kind, "*"), {})
@@ -64,12 +63,8 @@ def with_preset(cfg: Config) -> Config:
 
 
 def harness_for(cfg: Config, env, demos, expert) -> Harness:
-    """The Harness of cfg.algo: MAIRL's (runner.harness) or a baseline module's `harness` (ValueError if none)."""
-    if cfg.algo == "mairl":
-        from mairl_jax.run import runner
-
-        return runner.harness(cfg, env, expert)
-    build = getattr(importlib.import_module(f"mairl_jax.baselines.{_MODULES[cfg.algo]}"), "harness", None)
+    """The Harness of cfg.algo: its module's `harness` (ValueError if it has none: no training loop)."""
+    build = getattr(module_of(cfg.algo), "harness", None)
     if build is None:
         raise ValueError(f"{cfg.algo} has no training loop")
     takes_demos = "demos" in inspect.signature(build).parameters

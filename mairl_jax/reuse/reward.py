@@ -24,37 +24,37 @@ import jax.numpy as jnp
 from flax import struct
 
 from envs.base import EnvState, StepOut
+from mairl_jax import algos
 from mairl_jax.config import Config
 from mairl_jax.nets.normalizer import Normalizer
 from mairl_jax.reuse.saved_run import RunDirError, SavedRun, open_run
 
 
-def _airl_score(cfg: Config, kind: str) -> Callable:
+def _airl_score(cfg: Config, kind: str) -> tuple[Callable, bool]:
     from mairl_jax.nets.discriminator import AirlDiscriminator
 
     disc = AirlDiscriminator(cfg.disc, cfg.reward_input == "s", cfg.train.gamma)
-    if kind == "g":
-        return lambda p, o, a, o2, term: disc.g(p, o, a)
-    return lambda p, o, a, o2, term: disc.f(p, o, a, o2, term)
+    if kind == "g":  # g(s) of a state-only run ignores the action; the shaped f never does
+        return (lambda p, o, a, o2, term: disc.g(p, o, a)), cfg.reward_input == "s"
+    return (lambda p, o, a, o2, term: disc.f(p, o, a, o2, term)), False
 
 
-def _gail_score(cfg: Config, kind: str) -> Callable:
+def _gail_score(cfg: Config, kind: str) -> tuple[Callable, bool]:
     from mairl_jax.baselines.gail_discriminator import GailDiscriminator
 
     disc = GailDiscriminator(cfg.disc)
-    return lambda p, o, a, o2, term: disc.reward(p, o, a)
+    return (lambda p, o, a, o2, term: disc.reward(p, o, a)), False
 
 
-def _gan_gcl_score(cfg: Config, kind: str) -> Callable:
+def _gan_gcl_score(cfg: Config, kind: str) -> tuple[Callable, bool]:
     from mairl_jax.baselines.gan_gcl import GanGclCritic
 
     critic = GanGclCritic(cfg.disc, None, cfg.train.horizon, cfg.train.num_envs, cfg.train.entropy_weight)
-    return lambda p, o, a, o2, term: critic.state_reward(p, o)
+    return (lambda p, o, a, o2, term: critic.state_reward(p, o)), True
 
 
-# algo -> (score_fn maker, the reward depends on the action?); score(params, obs_n, act_n, next_obs_n, term)
-_SCORES = {"mairl": _airl_score, "airl": _airl_score, "gail": _gail_score, "mgail": _gail_score,
-           "gan_gcl": _gan_gcl_score}
+# AlgoInfo.reward -> (cfg, kind) -> (score, state_only); score(params, obs_n, act_n, next_obs_n, term)
+SCORERS = {"airl": _airl_score, "gail": _gail_score, "gan_gcl": _gan_gcl_score}
 
 
 @struct.dataclass
@@ -77,15 +77,15 @@ class LearnedReward:
 def from_run(run: SavedRun, kind: Literal["g", "f"] = "g", params: Literal["ema", "current"] = "ema") -> LearnedReward:
     """The LearnedReward of an opened run (see the module docstring for kind and params)."""
     algo = run.cfg.algo
-    if algo not in _SCORES:
+    info = algos.REGISTRY.get(algo)
+    if info is None or info.reward is None:
         raise RunDirError(f"error: {algo} learns no reward (run dir {run.run_dir}); choose a run of "
-                          f"{', '.join(_SCORES)}")
+                          f"{', '.join(algos.names(lambda i: i.reward is not None))}")
     if kind not in ("g", "f") or params not in ("ema", "current"):
         raise RunDirError(f"error: kind must be 'g' or 'f' and params 'ema' or 'current' (got {kind!r}, {params!r})")
     disc_params = run.state.disc_ema if params == "ema" else run.state.disc_params
-    state_only = algo == "gan_gcl" or (algo in ("mairl", "airl") and run.cfg.reward_input == "s" and kind == "g")
-    return LearnedReward(params=disc_params, norm=run.norm, score=_SCORES[algo](run.cfg, kind), kind=kind,
-                         state_only=state_only)
+    score, state_only = SCORERS[info.reward](run.cfg, kind)
+    return LearnedReward(params=disc_params, norm=run.norm, score=score, kind=kind, state_only=state_only)
 
 
 def load(run_dir, kind: Literal["g", "f"] = "g", params: Literal["ema", "current"] = "ema") -> LearnedReward:

@@ -19,12 +19,10 @@ from typing import Any, Optional
 
 import jax
 
+from mairl_jax import algos
 from mairl_jax.store.checkpoint import CheckpointError, CheckpointStore, CheckpointWarning
 from mairl_jax.config import Config, from_dict
 from mairl_jax.run.inputs import load_expert
-
-# algorithms whose run directory has no checkpointed networks (tabular GridWorld baselines)
-NO_NETWORKS = ("maxent_irl", "lp_irl")
 
 
 class RunDirError(ValueError):
@@ -144,7 +142,10 @@ def open_run(run_dir) -> SavedRun:
     """
     run_dir = Path(run_dir)
     cfg = read_config(run_dir)
-    if cfg.algo in NO_NETWORKS:
+    if cfg.algo not in algos.REGISTRY:  # e.g. a run of an algorithm registered by another program
+        raise RunDirError(f"error: {run_dir}: algo {cfg.algo!r} is not registered (registered: "
+                          f"{', '.join(algos.names())})")
+    if not algos.REGISTRY[cfg.algo].has_networks:
         raise RunDirError(f"error: {cfg.algo} runs keep no networks to load ({run_dir})")
     point = _sweep_point(run_dir) if not (run_dir / "checkpoints").is_dir() else None
     if cfg.train.float64:  # the state was built with x64 on; its template must be too

@@ -64,6 +64,7 @@ from typing import Sequence
 
 import numpy as np
 
+from mairl_jax import algos
 from mairl_jax.sweep.flags import GridPoint, SweepArgs, SweepError, cluster_detected, grid_points, maybe_initialize_distributed, parse_args
 from mairl_jax.sweep.program import SeedSweep, local_rows, padded_count, seed_keys  # noqa: F401  (re-exported)
 from mairl_jax.sweep.results import SWEEP_FORMAT, aggregate, write_point_results  # noqa: F401  (re-exported)
@@ -157,8 +158,8 @@ def run_point(args: SweepArgs, point: GridPoint) -> dict | None:
     env, demos, expert = load_expert(cfg, point_dir if jax.process_index() == 0 else None)
     harness = harness_for(cfg, env, demos, expert)
     if harness.program is None:
-        raise SweepError(f"--algo {cfg.algo} has no vmappable program (sweepable: mairl, mgail); run it with "
-                         "mairl_jax.cli")
+        raise SweepError(f"--algo {cfg.algo} has no vmappable program (sweepable: "
+                         f"{', '.join(algos.supporting(algos.SWEEP))}); run it with mairl_jax.cli")
     _log(f"== {point.name}: {args.seeds} seeds on {len(devices)} {devices[0].platform} device(s)"
          f" in {jax.process_count()} process(es) -> {point_dir}")
     if num_computed > args.seeds:
