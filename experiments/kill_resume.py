@@ -1,7 +1,7 @@
 """kill -9 at random moments, resume, compare: does every interrupted run end in the state of an uninterrupted one?
 
     python -m experiments.kill_resume [--trials 20] [--seed 0] [--cases gridworld-mairl,gridworld-bc,...]
-        [--moments random,save,finalize] [--root DIR] [--out FILE.json] [--no-warm]
+        [--moments random,save,finalize] [--root DIR] [--out FILE.json] [--no-warm] [--args "CLI FLAGS"]
 
 Cases (`--cases`, default all): GridWorld tiny and pointmass tiny, each with MAIRL and BC (the baseline), run
 through `python -m mairl_jax.cli` in a subprocess of their own (a checkpoint every chunk). Per case one
@@ -16,7 +16,9 @@ the last). The moments, in turn:
     finalize   after the last metrics row, while the final evaluation, plots and summary.json are written
 
 Prints one line per trial and `k/N trials resumed to the reference state`; --out writes the trials as JSON.
-Exit code 0 when k == N, else 1. CPU only (JAX_PLATFORMS=cpu); the persistent compilation cache (ROOT/.jax_cache
+`--args` appends CLI flags to every case's command (a later flag wins; tests/test_reliability.py runs the
+GridWorld case with its own in-process runs' iterations, chunk and evaluation, whose programs are then in the
+compilation cache). Exit code 0 when k == N, else 1. CPU only (JAX_PLATFORMS=cpu); the persistent compilation cache (ROOT/.jax_cache
 unless JAX_COMPILATION_CACHE_DIR is set) makes every process after the first load its programs instead.
 """
 from __future__ import annotations
@@ -46,6 +48,17 @@ COMMON = ["--seed", "0", "--train.checkpoint-every", "1"]
 MOMENTS = ("random", "save", "finalize")
 REPO = Path(__file__).resolve().parent.parent
 POLL_S = 0.002
+EXTRA: list[str] = []  # --args, appended to every case's command
+
+
+def _argv(case: str) -> list[str]:
+    return [*CASES[case], *EXTRA]
+
+
+def _total(case: str) -> int:
+    """The case's --train.iterations (the last one given)."""
+    argv = _argv(case)
+    return int(argv[len(argv) - 1 - argv[::-1].index("--train.iterations") + 1])
 
 
 def _env(cache: str) -> dict:
@@ -56,7 +69,7 @@ def _env(cache: str) -> dict:
 
 
 def _start(case: str, run_dir: Path, env: dict, log: Path) -> subprocess.Popen:
-    argv = [sys.executable, "-m", "mairl_jax.cli", *CASES[case], *COMMON, "--run-dir", str(run_dir)]
+    argv = [sys.executable, "-m", "mairl_jax.cli", *CASES[case], *COMMON, *EXTRA, "--run-dir", str(run_dir)]
     out = open(log, "a")
     return subprocess.Popen(argv, cwd=REPO, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
 
@@ -116,7 +129,7 @@ def _wait_for(proc: subprocess.Popen, ready, limit_s: float) -> bool:
 def _kill_at(proc: subprocess.Popen, moment: str, run_dir: Path, case: str, duration: float, rng) -> dict:
     """Sends SIGKILL at the trial's moment; returns what happened."""
     t0 = time.monotonic()
-    total = int(CASES[case][CASES[case].index("--train.iterations") + 1])
+    total = _total(case)
     if moment == "random":
         time.sleep(rng.uniform(0.05, 0.95) * duration)
         reached = True
@@ -161,7 +174,7 @@ def trial(i: int, case: str, moment: str, ref: dict, root: Path, env: dict, rng)
     digest = _digest(run_dir)
     leftovers = [p.name for p in (run_dir / "checkpoints").iterdir() if p.name.startswith((".staging-", ".trash-"))] \
         if (run_dir / "checkpoints").is_dir() else []
-    rows_ok = _rows_ok(run_dir, int(CASES[case][CASES[case].index("--train.iterations") + 1]))
+    rows_ok = _rows_ok(run_dir, _total(case))
     ok = code == 0 and digest is not None and digest == ref["state_digest"] and not leftovers and rows_ok
     resumed = "resumed from iteration" in log.read_text(errors="replace")
     return {"trial": i, "case": case, "moment": moment, **kill, "resume_exit_code": code, "digest_equal":
@@ -178,12 +191,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=None)
     p.add_argument("--no-warm", action="store_true", help="no cache-filling run before each reference (the "
                    "compilation cache is already warm)")
+    p.add_argument("--args", default="", help="CLI flags appended to every case's command (a later flag wins)")
     a = p.parse_args(argv)
     cases = [c for c in a.cases.split(",") if c]
     moments = [m for m in a.moments.split(",") if m]
     bad = [c for c in cases if c not in CASES] + [m for m in moments if m not in MOMENTS]
     if bad or a.trials < 1:
         p.error(f"unknown case / moment {', '.join(bad)}" if bad else "--trials must be >= 1")
+    EXTRA[:] = a.args.split()
     rng = random.Random(a.seed)
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(a.root or tmp)

@@ -13,6 +13,7 @@ maxent_irl and lp_irl are left out: they are one-shot tabular solvers with no tr
 
   kill -9    experiments/kill_resume.py reduced: 3 SIGKILLs of a GridWorld tiny MAIRL run in a subprocess (at a
              random moment, during a checkpoint save, during finalize), each resumed to the reference state_digest
+             (the run of this module's mairl cases, whose compiled programs the subprocesses load)
 """
 import io
 import json
@@ -161,7 +162,10 @@ def test_kill_9_at_random_moments_resumes_to_the_same_state(tmp_path):
     saved = {k: os.environ.get(k) for k in env}
     os.environ.update(env)
     try:
+        # this module's iterations / chunk / evaluation (the 4 checkpoints the `save` moment needs): the CLI
+        # processes load the programs the in-process mairl runs above put in the compilation cache
         code = kill_resume.main(["--trials", "3", "--seed", "0", "--cases", "gridworld-mairl", "--no-warm",
+                                 "--args", " ".join(BASE[BASE.index("--train.iterations"):]),
                                  "--root", str(tmp_path / "runs"), "--out", str(out)])
     finally:
         for k, v in saved.items():

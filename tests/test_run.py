@@ -12,8 +12,10 @@ import pytest
 
 from conftest import ROOT, SLOW, cli_command, cli_env
 
-SHORT = ("--env", "gridworld", "--preset", "tiny", "--train.iterations", "40", "--train.iters-per-chunk", "10",
-         "--train.checkpoint-every", "1")
+# The configuration of tests/test_reliability.py's in-process runs (and of its kill -9 subprocesses): the same
+# compiled programs, loaded from the persistent compilation cache by whichever test runs second.
+SHORT = ("--env", "gridworld", "--preset", "tiny", "--train.iterations", "20", "--train.iters-per-chunk", "5",
+         "--train.checkpoint-every", "1", "--train.eval-episodes", "50")
 
 
 def _summary(run_dir: Path) -> dict:
@@ -68,7 +70,7 @@ def test_same_seed_same_digest_other_seed_differs(run_cli, straight, tmp_path):
 
 
 # Slow-only (MAIRL_SLOW_TESTS=1), for the CI budget: tests/test_reliability.py::test_kill_9_at_random_moments_...
-# SIGKILLs the same CLI (GridWorld tiny MAIRL, 40 iterations, chunks of 10, a checkpoint each) in a subprocess
+# SIGKILLs the same CLI (GridWorld tiny MAIRL, 20 iterations, chunks of 5, a checkpoint each) in a subprocess
 # after a checkpoint (during the 2nd save, after the last chunk) and checks the resume: "resumed from iteration",
 # the reference state_digest, each metrics.jsonl iteration once up to the last (experiments/kill_resume.py).
 @SLOW
@@ -80,7 +82,7 @@ def test_killed_run_resumes_to_the_same_state(run_cli, straight, tmp_path):
     assert "resumed from iteration" in res.stdout
     assert _summary(tmp_path)["state_digest"] == _summary(straight)["state_digest"]
     iters = [json.loads(l)["iteration"] for l in (tmp_path / "metrics.jsonl").read_text().splitlines()]
-    assert iters == sorted(set(iters)) and iters[-1] == 40  # no duplicated rows after the resume
+    assert iters == sorted(set(iters)) and iters[-1] == 20  # no duplicated rows after the resume
 
 
 def test_changed_config_is_refused_with_a_diff_unless_force_new(run_cli, straight, tmp_path):
