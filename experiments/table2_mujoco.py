@@ -84,8 +84,7 @@ ENVS = ("halfcheetah", "ant")
 TARGET = 0.8
 PROVENANCE = "table2_provenance.json"
 # variants.with_paper_generator as flags: every addition variants.label names, off.
-PAPER_GENERATOR = ("--policy.expert-term-weight", "0", "--policy.bc-weight", "0", "--policy.bc-init-steps", "0",
-                   "--critic.kind", "none")
+PAPER_GENERATOR = ("--policy.expert-term-weight", "0", "--policy.bc-weight", "0", "--critic.kind", "none")
 
 
 @dataclasses.dataclass(frozen=True)

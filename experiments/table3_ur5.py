@@ -73,6 +73,18 @@ def label(algo: str, reward_input: str) -> str:
     return f"{NAMES[base]}({reward_input})" + ("+" + algo.split("_", 1)[1].upper() if "_" in algo else "")
 
 
+def variant_name(env: str, record: dict) -> str:
+    """What a record's row runs, named as in every table (variants.label of the config its flags give: "MAIRL(s,a)
+    + D-weighted BC (w=3)"); the expert / random rows keep their own names."""
+    if record.get("algo") not in dict(METHODS):
+        return record["method"]
+    from mairl_jax import variants
+
+    algo, ri = record["algo"], record["reward_input"]
+    cli_algo, flags = VARIANTS.get(algo, (algo, PLAIN_FLAGS.get(algo, [])))
+    return variants.label(t2._parsed(("--env", env, "--algo", cli_algo, "--reward-input", ri, *flags)))
+
+
 def command(env: str, algo: str, ri: str, seed, rdir, args) -> list[str]:
     """The CLI command of one run (algo: a METHODS key; VARIANTS map it to --algo and flags)."""
     cli_algo, flags = VARIANTS.get(algo, (algo, PLAIN_FLAGS.get(algo, [])))
@@ -202,7 +214,7 @@ def env_table(env: str, records: list[dict], meta: dict) -> str:
     for r in records:
         paper = PAPER.get(r["method"])
         steps = r.get("env_steps")
-        name = r["method"] + (f" ({len(r['seeds'])}/{len(r['seeds']) + len(r['failed'])} seeds)"
+        name = variant_name(env, r) + (f" ({len(r['seeds'])}/{len(r['seeds']) + len(r['failed'])} seeds)"
                               if r.get("failed") else f" ({len(r['seeds'])} of {len(meta['seeds'])} seeds)"
                               if "seeds" in r and len(r["seeds"]) != len(meta["seeds"]) else "")
         steps = "-" if not steps else f"{steps['mean']:.0f}"
@@ -212,18 +224,18 @@ def env_table(env: str, records: list[dict], meta: dict) -> str:
     what = {"expert": "the scripted IK controller", "random": "uniform random actions"}
     notes = [f"- {r['method']}: {what[r['method']]}, {r['episodes']} episodes ({r['source']})"
              for r in records if "source" in r]
-    notes += [f"- {r['method']}: not in the paper: --algo {VARIANTS[r['algo']][0]} {' '.join(VARIANTS[r['algo']][1])} "
-              "(docs/RESULTS.md, UR5)" for r in records if r.get("algo") in VARIANTS]
-    notes += [f"- {r['method']}: not rerun, the record of an earlier run kept from {r['kept_from']}"
+    notes += [f"- {variant_name(env, r)} (row {r['method']}): not in the paper: --algo {VARIANTS[r['algo']][0]} "
+              f"{' '.join(VARIANTS[r['algo']][1])} (docs/RESULTS.md, UR5)" for r in records if r.get("algo") in VARIANTS]
+    notes += [f"- {variant_name(env, r)}: not rerun, the record of an earlier run kept from {r['kept_from']}"
               for r in records if "kept_from" in r]
-    notes += [f"- {r['method']}: seeds {', '.join(map(str, r['kept_seeds']['seeds']))} of the same command kept from "
+    notes += [f"- {variant_name(env, r)}: seeds {', '.join(map(str, r['kept_seeds']['seeds']))} of the same command kept from "
               f"{r['kept_seeds']['from']}" for r in records if "kept_seeds" in r]
-    provenance = [(r["method"], *demos_provenance(env, r)) for r in records]
+    provenance = [(variant_name(env, r), *demos_provenance(env, r)) for r in records]
     notes += [f"- {m}: {n} of its runs trained on other demonstrations than the shipped ones" for m, n, _ in provenance
               if n]
     notes += [f"- {m}: {n} of its runs predate summaries naming their demonstrations (demos_digest)"
               for m, _, n in provenance if n]
-    notes += [f"- FAILED: {r['method']} seed {f['seed']} (exit {f['returncode']}): "
+    notes += [f"- FAILED: {variant_name(env, r)} seed {f['seed']} (exit {f['returncode']}): "
               f"{(f['stderr_tail'] or [''])[-1]}" for r in records for f in r.get("failed", [])]
     return "\n".join(lines + [""] + notes) + "\n"
 
@@ -266,6 +278,15 @@ def write_outputs(records: list[dict], args) -> str:
     return table
 
 
+def rewrite_markdown(out: Path) -> int:
+    """table3.md from table3.json alone (--markdown-only)."""
+    saved = json.loads(out.read_text())
+    table = "\n".join(env_table(env, [r for r in saved["records"] if r["env"] == env], saved) for env in saved["envs"])
+    out.with_suffix(".md").write_text(table)
+    print(table)
+    return 0
+
+
 def parse_args(argv=None) -> argparse.Namespace:
     """The options; everything after a bare `--` is kept as extra CLI flags (args.extra)."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -287,6 +308,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                    "shipped demonstrations (demos_digest) instead of rerunning them (add seeds to a table)")
     p.add_argument("--keep-figures", action="store_true", help="--plot-only: leave the learning-curve and rollout "
                    "figures as they are (the runs behind some rows are not in --runs-dir); json and markdown only")
+    p.add_argument("--markdown-only", action="store_true", help="rewrite only the markdown from the --out json's "
+                   "records (its meta and numbers unchanged; the row names as this code gives them)")
     p.add_argument("--dry-run", action="store_true", help="print the commands and exit")
     p.add_argument("--rollouts", type=int, default=3, help="rollout html of the first N of MAIRL(s,a), "
                    "MAIRL(s,a)+BC, BC (0: none)")
@@ -360,6 +383,8 @@ def main(argv=None) -> int:
     if args.dry_run:
         print("\n".join(shlex.join(job[-1]) for job in plan(args)))
         return 0
+    if args.markdown_only:
+        return rewrite_markdown(Path(args.out))
     records = records_from_runs(args) if args.plot_only else run_all(args)
     print(write_outputs(records, args))
     n_failed = sum(len(r.get("failed", [])) for r in records)

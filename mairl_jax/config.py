@@ -54,10 +54,7 @@ class PolicyConfig:
     whose magnitude the env ignores); `none`: a Gaussian on every dimension. The continuous presets use `env`; `none` is what configs saved
     before the field load as."""
     bc_batch: int = 512
-    """BC (and bc_init_steps): expert transitions per gradient step (BC has no discriminator, so not disc.batch)."""
-    bc_init_steps: int = 0
-    """MAIRL / MGAIL: Adam steps (lr, clip as the policy's) of behavioural cloning on the expert's actions before
-    training, so the policy starts from a clone of the expert instead of its action marginal (0 = off, the paper)."""
+    """BC, policy.bc_weight and the expert term: expert transitions per gradient step (not disc.batch)."""
     bc_weight: float = 0.0
     """MAIRL / MGAIL (model / imagined gradients): lambda of a behavioural-cloning term in the policy loss,
     -J + lambda * T * NLL(expert actions | expert states) on bc_batch expert transitions per update, so lambda
@@ -98,10 +95,6 @@ class DiscConfig:
     reward stops moving as the run ends)."""
     recent_iters: int = 1
     """Policy transitions for D come from the newest this-many iterations of the buffer (0 = all of it)."""
-    grad_penalty: float = 0.0
-    """Weight of the R1 gradient penalty on expert inputs: ||d f / d (s, a, s')||^2 (0 = off)."""
-    input_noise: float = 0.0
-    """Std of Gaussian noise added to D's normalised training inputs, expert and policy alike (0 = off)."""
     max_accuracy: float = 1.0
     """Skip a D minibatch update while D's accuracy on that minibatch (mean of the expert and policy sides, before
     the step) is above this, so D cannot run away from the policy (1 = never skip)."""
@@ -120,8 +113,7 @@ class DynamicsConfig:
     embedding: Literal["affine", "mlp"] = "affine"
     """Attention: `affine` = one affine token embedding per token kind, projected by the attention's own Q/K/V
     matrices, one-layer decoder; `mlp` = the paper's separate two-layer Q, K, V embeddings and two-layer decoder
-    (better k-step and Jacobian fits on Ant, but worse policies: GridWorld MAIRL(s) 0.47 vs 1.02, HalfCheetah
-    MAIRL(s,a) 0.66 vs 0.80 mean action at 600 iterations; docs/RESULTS.md, Dynamics models)."""
+    (docs/RESULTS.md, Dynamics models, compares the two)."""
     hidden: int = 32
     """MLP / GRU / token-decoder hidden width."""
     lr: float = 1e-4
@@ -177,8 +169,6 @@ class TrainConfig:
     """Where the pathwise objective's discount gamma^k restarts at k = 0: `episode`, at episode starts only (a
     100-step window of 10-step blocks weighs its last block gamma^90); `block`, also at every truncation cut (each
     block weighs its first step 1, as the authors' code). model / imagined / sim modes."""
-    gate: float = 0.0
-    """Cut the model gradient at a step whose normalised one-step error |s' - F| exceeds this (0 = off)."""
     imagined_horizon: int = 10
     """H of the `imagined` mode."""
     norm_floor: Literal["exploration", "none"] = "exploration"
@@ -209,8 +199,12 @@ class TrainConfig:
     the last chunk and the final evaluation always run. An evaluation is episode_length sequential env steps."""
     keep_checkpoints: int = 3
     """Most recent checkpoints kept (plus the best by evaluation return)."""
-    fault_nan_grad_from: int = -1
-    """Testing aid: from this iteration on the policy gradient is replaced by NaN (-1 = off)."""
+
+
+# Fields removed from Config, each with the value every run made before its removal had unless a flag set it
+# (docs/DESIGN.md, Settings): a saved config.json holding one at that value loads and resumes as before.
+RETIRED = {"policy.bc_init_steps": 0, "disc.grad_penalty": 0.0, "disc.input_noise": 0.0, "train.gate": 0.0,
+           "train.fault_nan_grad_from": -1}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -309,7 +303,7 @@ def _continuous_preset(env: str, preset: str, top: dict) -> Config:
                           expert_term_weight=expert_term, entropy_estimator="closed_form")
     cfg = Config(env=env, preset=preset, train=train, demo_episodes=50, demo_steps=1000, policy=policy,
                  dynamics=DynamicsConfig(lr=3e-4, updates_per_iter=10), disc=DiscConfig(updates_per_iter=2), **top)
-    if preset == "cpu":  # K_F = 5: same returns as 10 on pointmass, a third less time per iteration
+    if preset == "cpu":  # K_F = 5: the 2-core CPU's largest cost (docs/DESIGN.md, cost model)
         return dataclasses.replace(cfg, train=dataclasses.replace(
             train, num_envs=16, horizon=50, iterations=3000, buffer_size=200_000, eval_episodes=10, iters_per_chunk=20),
             dynamics=dataclasses.replace(cfg.dynamics, updates_per_iter=5))
@@ -353,9 +347,21 @@ def to_dict(cfg: Config) -> dict:
     return dataclasses.asdict(cfg)
 
 
+def flatten(d: dict, prefix: str = "") -> dict:
+    """Nested dicts (to_dict's) to {'a.b': value}, the dotted field names; an empty dict stays a value of its own."""
+    flat = {}
+    for key, value in d.items():
+        if isinstance(value, dict) and value:
+            flat.update(flatten(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
+
+
 def from_dict(d: dict) -> Config:
-    """Inverse of to_dict."""
+    """Inverse of to_dict; RETIRED fields are dropped (a saved run that set one loads without it)."""
     sections = {"policy": PolicyConfig, "disc": DiscConfig, "dynamics": DynamicsConfig, "critic": CriticConfig,
                 "train": TrainConfig}
-    kw = {k: (sections[k](**v) if k in sections else v) for k, v in d.items()}
+    current = lambda k, v: {f: x for f, x in v.items() if f"{k}.{f}" not in RETIRED}
+    kw = {k: (sections[k](**current(k, v)) if k in sections else v) for k, v in d.items()}
     return Config(**kw)

@@ -97,7 +97,6 @@ FIELDS: dict[str, tuple[Predicate, Any]] = {
     "policy.hidden": int_at_least(1),
     "policy.updates_per_iter": int_at_least(1),
     "policy.depth": int_at_least(0),
-    "policy.bc_init_steps": int_at_least(0),
     "policy.bc_weight": non_negative(" (0 = off)"),
     "policy.expert_term_weight": non_negative(" (0 = off)"),
     "policy.lr": positive(),
@@ -115,8 +114,6 @@ FIELDS: dict[str, tuple[Predicate, Any]] = {
     "disc.batch": int_at_least(1),
     "disc.ema": unit_interval(),
     "disc.recent_iters": int_at_least(0),
-    "disc.grad_penalty": non_negative(" (0 = off)"),
-    "disc.input_noise": non_negative(" (0 = off)"),
     "disc.max_accuracy": unit_interval(),
     "dynamics.d_model": int_at_least(1),
     "dynamics.heads": int_at_least(1),
@@ -137,7 +134,6 @@ FIELDS: dict[str, tuple[Predicate, Any]] = {
     "train.gamma": unit_interval(),
     "train.entropy_weight": non_negative(),
     "train.truncation": int_at_least(0),
-    "train.gate": non_negative(" (0 = off)"),
     "train.imagined_horizon": int_at_least(1),
     "train.grad_clip": positive(),
     "train.buffer_size": int_at_least(1),
@@ -148,7 +144,6 @@ FIELDS: dict[str, tuple[Predicate, Any]] = {
     "train.eval_episodes": int_at_least(1),
     "train.eval_every": int_at_least(1),
     "train.keep_checkpoints": int_at_least(1),
-    "train.fault_nan_grad_from": int_at_least(-1),
 }
 
 

@@ -12,32 +12,22 @@ from __future__ import annotations
 
 import dataclasses
 
-from mairl_jax.config import Config, preset_config, to_dict
+from mairl_jax.config import Config, flatten, preset_config, to_dict
 
 # Sizes, budgets and run settings: how much and where, not what the method is.
 SIZE_FIELDS = frozenset({
     "seed", "preset", "run_dir", "demos", "backend", "force_new", "demo_episodes", "demo_steps", "demo_seed",
     "reward_map", "train.num_envs", "train.horizon", "train.iterations", "train.buffer_size", "train.float64",
     "train.max_nonfinite", "train.max_minutes", "train.iters_per_chunk", "train.checkpoint_every",
-    "train.eval_episodes", "train.eval_every", "train.keep_checkpoints", "train.fault_nan_grad_from",
+    "train.eval_episodes", "train.eval_every", "train.keep_checkpoints",
     "disc.batch", "dynamics.batch", "policy.bc_batch",
 })
 
 
-def _flat(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flat(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
 def deviations(cfg: Config) -> dict[str, tuple]:
     """{field: (cfg's value, the paper's value)} of the algorithmic settings where cfg is not the paper's."""
-    paper = _flat(to_dict(preset_config(cfg.env, "paper", algo=cfg.algo, reward_input=cfg.reward_input)))
-    mine = _flat(to_dict(cfg))
+    paper = flatten(to_dict(preset_config(cfg.env, "paper", algo=cfg.algo, reward_input=cfg.reward_input)))
+    mine = flatten(to_dict(cfg))
     return {k: (v, paper[k]) for k, v in mine.items() if k not in SIZE_FIELDS and paper.get(k) != v}
 
 
@@ -56,8 +46,6 @@ def label(cfg: Config) -> str:
         parts.append(f"D-weighted BC (w={_num(cfg.policy.expert_term_weight)})")
     if cfg.policy.bc_weight > 0:
         parts.append(f"BC (lambda={_num(cfg.policy.bc_weight)})")
-    if cfg.policy.bc_init_steps > 0:
-        parts.append(f"BC init ({cfg.policy.bc_init_steps} steps)")
     if cfg.critic.kind != "none":
         parts.append("critic")
     out = name + "".join(f" + {p}" for p in parts)
@@ -68,13 +56,12 @@ def label(cfg: Config) -> str:
 
 def describe(cfg: Config) -> str:
     """label(cfg) and, in brackets, the other deviations as `field=value` (empty brackets dropped)."""
-    named = {"policy.expert_term_weight", "policy.bc_weight", "policy.bc_init_steps", "critic.kind", "disc.lr"}
+    named = {"policy.expert_term_weight", "policy.bc_weight", "critic.kind", "disc.lr"}
     rest = [f"{k}={v!r}" for k, (v, _) in sorted(deviations(cfg).items()) if k not in named]
     return label(cfg) + (f" [{', '.join(rest)}]" if rest else "")
 
 
 def with_paper_generator(cfg: Config) -> Config:
     """cfg without the additions `label` names (the paper's generator at cfg's other settings)."""
-    return dataclasses.replace(cfg, policy=dataclasses.replace(cfg.policy, expert_term_weight=0.0, bc_weight=0.0,
-                                                               bc_init_steps=0),
+    return dataclasses.replace(cfg, policy=dataclasses.replace(cfg.policy, expert_term_weight=0.0, bc_weight=0.0),
                                critic=dataclasses.replace(cfg.critic, kind="none"))

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from conftest import SLOW
 from mairl_jax import cli
 from mairl_jax.run import compile_cache, loop
 from mairl_jax.config import TrainConfig, preset_config
@@ -97,10 +98,11 @@ def test_second_run_loads_every_program_from_the_cache(tmp_path):
     assert second["misses"] == 0 and second["hits"] >= first["misses"], (first, second)
     # `off` is algorithm-independent (compile_cache.enable, before any algorithm is built): BC, the cheapest
     # training loop to compile, whose programs would count misses (min compile time 0) were a cache on
-    off = _run_counted(tmp_path, "c", "off", "--algo", "bc")
+    off = _run_counted(tmp_path, "c", "off", "--algo", "bc", "--train.iters-per-chunk", "10")
     assert off["hits"] == 0 and off["misses"] == 0
 
 
+@SLOW  # ~50 CPU-s: the benchmark script end to end (its numbers are docs/RESULTS.md's, never a pass/fail gate)
 def test_bench_throughput_prints_each_figure(tmp_path):
     out = tmp_path / "bench.json"
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}

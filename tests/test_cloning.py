@@ -1,4 +1,4 @@
-"""Behavioural cloning of a Policy (mairl_jax/core/cloning.py) and MAIRL's optional warm start with it."""
+"""Behavioural cloning of a Policy (mairl_jax/core/cloning.py): MAIRL's BC term and the expert term."""
 import dataclasses
 
 import jax
@@ -14,9 +14,9 @@ from mairl_jax.validate import check_config
 from mairl_jax.core.trainer import Mairl, airl_logits
 
 
-def _init(bc_steps: int, bc_weight: float = 0.0, expert_term_weight: float = 0.0):
+def _init(bc_weight: float = 0.0, expert_term_weight: float = 0.0):
     cfg = preset_config("pointmass", "tiny", reward_input="s,a")
-    cfg = dataclasses.replace(cfg, policy=dataclasses.replace(cfg.policy, bc_init_steps=bc_steps, bc_batch=64,
+    cfg = dataclasses.replace(cfg, policy=dataclasses.replace(cfg.policy, bc_batch=64,
                                                               bc_weight=bc_weight,
                                                               expert_term_weight=expert_term_weight))
     env = registry.make("pointmass")
@@ -25,29 +25,10 @@ def _init(bc_steps: int, bc_weight: float = 0.0, expert_term_weight: float = 0.0
     return algo, jax.jit(algo.init)(jax.random.PRNGKey(0), expert), expert
 
 
-def test_bc_init_clones_the_expert_and_leaves_the_rest_of_the_init_alone():
-    """With bc_init_steps the initial policy explains the expert's actions far better than the expert's action
-    marginal does (NLL lower by > 1 nat per action), and D, F, the env states and the normaliser are those of the
-    plain init (its own key stream); the policy's optimiser state is fresh."""
-    algo, plain, expert = _init(0)
-    _, cloned, _ = _init(300)
-    nll = lambda st: float(bc_loss(st.policy_params, algo.policy, st.norm, expert)[0])
-    assert nll(cloned) < nll(plain) - 1.0, (nll(cloned), nll(plain))
-    for field in ("disc_params", "dyn_params", "norm", "env_state"):
-        for a, b in zip(jax.tree.leaves(getattr(plain, field)), jax.tree.leaves(getattr(cloned, field))):
-            np.testing.assert_array_equal(a, b)
-    fresh = algo.optimizers()[0].init(cloned.policy_params)
-    for a, b in zip(jax.tree.leaves(fresh), jax.tree.leaves(cloned.policy_opt)):
-        np.testing.assert_array_equal(a, b)
-    moved = [bool(jnp.any(a != b)) for a, b in
-             zip(jax.tree.leaves(plain.policy_params["params"]), jax.tree.leaves(cloned.policy_params["params"]))]
-    assert all(moved), moved
-
-
 def test_bc_weight_adds_lambda_T_times_the_bc_gradient():
     """policy.bc_weight: the policy's gradient is the pathwise one plus lambda * T * grad NLL(expert batch)."""
     lam = 0.5
-    algo, state, expert = _init(0, bc_weight=lam)
+    algo, state, expert = _init(bc_weight=lam)
     _, rollout = collect(algo.env, algo.policy, state.norm, state.policy_params, state.env_state,
                          jax.random.PRNGKey(1), algo.cfg.train.horizon)
     batch = data.sample(jax.random.PRNGKey(2), expert, 64)
@@ -61,7 +42,7 @@ def test_bc_weight_adds_lambda_T_times_the_bc_gradient():
 
 
 def test_bc_weight_in_training_and_its_validation():
-    algo, state, expert = _init(0, bc_weight=1.0)
+    algo, state, expert = _init(bc_weight=1.0)
     _, m = jax.jit(algo.update)(state, expert)
     assert np.isfinite(float(m["bc_nll"])) and np.isfinite(float(m["policy_loss"]))
     gail = dataclasses.replace(algo.cfg, algo="gail")
@@ -77,7 +58,7 @@ def test_expert_term_is_D_weighted_bc_under_the_current_D():
     """policy.expert_term_weight w: the gradient is the pathwise one plus w * T * grad mean softplus(l_E), and that
     equals w * T * mean(D_E * grad NLL(a_E | s_E)) with D_E = sigmoid(f - log pi) of the CURRENT D (not its EMA)."""
     w = 0.7
-    algo, state, expert = _init(0, expert_term_weight=w)
+    algo, state, expert = _init(expert_term_weight=w)
     # a D that is not at its init (where f is ~0 everywhere), and an EMA that differs from it
     state = state.replace(disc_params=jax.tree.map(lambda x: x + 0.3, state.disc_params))
     _, rollout = collect(algo.env, algo.policy, state.norm, state.policy_params, state.env_state,
@@ -101,7 +82,7 @@ def test_expert_term_is_D_weighted_bc_under_the_current_D():
 def test_expert_term_raises_the_expert_likelihood_and_its_validation():
     """A few policy updates with the expert term alone (no D updates in between) lower NLL(a_E | s_E); the term is
     refused for algorithms whose D has no log pi in its logit."""
-    algo, state, expert = _init(0, expert_term_weight=1.0)
+    algo, state, expert = _init(expert_term_weight=1.0)
     nll = lambda st: float(bc_loss(st.policy_params, algo.policy, st.norm, expert)[0])
     step = jax.jit(lambda st, b: algo.apply_policy_grad(st, jax.grad(
         lambda p: algo.expert_side_loss(st, p, b)[0])(st.policy_params))[0])

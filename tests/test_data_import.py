@@ -8,7 +8,7 @@ import pytest
 
 from mairl_jax import data
 from mairl_jax.data import cli as data_cli
-from mairl_jax.data import importers as data_import
+from mairl_jax.data import importers
 
 OBS, ACT = 6, 2  # pointmass
 
@@ -210,10 +210,10 @@ def test_minari_terminated_and_truncated_is_a_termination_and_early_ends_are_ref
 
 
 def test_the_source_env_id_must_be_the_env_unless_forced(tmp_path, capsys):
-    assert data_import.our_env_for("Walker2d-v4") == "walker2d"
-    assert data_import.our_env_for("mujoco/HalfCheetah-v5") == "halfcheetah"
-    assert data_import.our_env_for("InvertedDoublePendulum-v4") == "inverted_double_pendulum"
-    assert data_import.our_env_for("CartPole-v1") is None
+    assert importers.our_env_for("Walker2d-v4") == "walker2d"
+    assert importers.our_env_for("mujoco/HalfCheetah-v5") == "halfcheetah"
+    assert importers.our_env_for("InvertedDoublePendulum-v4") == "inverted_double_pendulum"
+    assert importers.our_env_for("CartPole-v1") is None
     src = _minari_dir(tmp_path / "walker", _minari_episodes(), env_id="Walker2d-v4")
     out = tmp_path / "demos.npz"
     rc, io = _run(["minari", str(src), str(out), "--env", "pointmass"], capsys)
@@ -253,10 +253,10 @@ def test_write_errors_name_the_output_not_a_temp_file(tmp_path, capsys):
 
 def test_physics_check_table_for_envs_that_cannot_be_replayed():
     demos = data.from_episodes("ant", [(np.zeros((3, 27)), np.zeros((2, 8)), np.zeros(2), False)])
-    line = data_import.physics_check("src.hdf5", "ant", demos, "Ant-v4")
+    line = importers.physics_check("src.hdf5", "ant", demos, "Ant-v4")
     assert line.startswith("warning: src.hdf5: physics not checked") and "Ant-v4" in line and "1 iteration" in line
     assert "\n" not in line
-    assert data_import.physics_check("src", "pointmass", demos, None) is None  # no gymnasium counterpart
+    assert importers.physics_check("src", "pointmass", demos, None) is None  # no gymnasium counterpart
 
 
 def _halfcheetah_rollout(model, n_frames, episodes=3, steps=80, seed=0):
@@ -283,14 +283,14 @@ def test_physics_replay_notes_our_own_dynamics_and_warns_on_others():
     pytest.importorskip("brax")
     import copy
 
-    ours = data_import._native_model("halfcheetah")  # brax's model on the native engine, our solver options
-    line = data_import.physics_check("ours.hdf5", "halfcheetah", _halfcheetah_rollout(*ours), None, model=ours)
+    ours = importers._native_model("halfcheetah")  # brax's model on the native engine, our solver options
+    line = importers.physics_check("ours.hdf5", "halfcheetah", _halfcheetah_rollout(*ours), None, model=ours)
     assert line.startswith("note: ours.hdf5: 200 of 200 sampled transitions"), line
     heavy = copy.copy(ours[0])  # other physics: the torso twice as heavy (our halfcheetah_heavy variant's change)
     torso = mujoco.mj_name2id(heavy, mujoco.mjtObj.mjOBJ_BODY, "torso")
     heavy.body_mass[torso] *= 2
     heavy.body_inertia[torso] *= 2
-    line = data_import.physics_check("foreign.hdf5", "halfcheetah", _halfcheetah_rollout(heavy, ours[1]),
+    line = importers.physics_check("foreign.hdf5", "halfcheetah", _halfcheetah_rollout(heavy, ours[1]),
                                      "HalfCheetah-v4", model=ours)
     assert line.startswith("warning: foreign.hdf5: physics differ from our halfcheetah:"), line
     assert "HalfCheetah-v4" in line and "4 iterations" in line and "\n" not in line

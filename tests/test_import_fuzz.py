@@ -9,7 +9,7 @@ import pytest
 
 from mairl_jax import data
 from mairl_jax.data import cli as data_cli
-from mairl_jax.data import importers as data_import
+from mairl_jax.data import importers
 
 COPIES, FLIPS = 30, 16
 OBS, ACT = 6, 2  # pointmass
@@ -68,7 +68,7 @@ def _outcome(kind, src, named, out, capsys):
         return "refused"
     assert all(line.startswith(("note: ", "warning: ")) for line in lines), io.err
     demos = data.load(out, obs_dim=OBS, act_dim=ACT, env="pointmass")  # valid by our rules, finite
-    assert np.abs(demos.obs).max() <= data_import.MAX_ABS and json.loads(io.out)["episodes"] == demos.num_episodes
+    assert np.abs(demos.obs).max() <= importers.MAX_ABS and json.loads(io.out)["episodes"] == demos.num_episodes
     return "accepted"
 
 

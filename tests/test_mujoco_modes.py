@@ -30,13 +30,15 @@ def _fake_expert(spec, episodes=2, steps=10, seed=0):
     return data.to_transitions(data.from_episodes(spec.name, eps))
 
 
-# ant-sim compiles MAIRL's update through the MJX step's VJP: ~230 CPU-s even at XLA's cheapest level, so the
-# fast suite runs the sim mode on the pure-JAX pointmass (the same trainer path) and MJX's sim mode only slow.
-CASES = [("halfcheetah", "model"), ("ant", "imagined"), pytest.param("ant", "sim", marks=SLOW), ("pointmass", "sim")]
+# ant-sim compiles MAIRL's update through the MJX step's VJP: ~230 CPU-s even at XLA's cheapest level, and
+# ant-imagined ~50 CPU-s, so the fast suite runs the sim and imagined modes on the pure-JAX pointmass (the same
+# trainer path; a brax env's path is halfcheetah-model's) and the ant cases only slow.
+CASES = [("halfcheetah", "model"), pytest.param("ant", "imagined", marks=SLOW), pytest.param("ant", "sim", marks=SLOW),
+         ("pointmass", "sim"), ("pointmass", "imagined")]
 
 
 @pytest.mark.parametrize("env_name,gradient", CASES, ids=["halfcheetah-model", "ant-imagined", "ant-sim",
-                                                            "pointmass-sim"])
+                                                            "pointmass-sim", "pointmass-imagined"])
 def test_tiny_mode_runs_finite_and_checkpoints(env_name, gradient, tmp_path):
     cfg = preset_config(env_name, "tiny")
     cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, gradient=gradient, warmup_iters=0,

@@ -6,7 +6,7 @@ subprocess SIGTERM / SIGKILL cases where the process itself is the point):
              the first chunk's compile), writes a checkpoint and returns 130; the rerun resumes to the
              state_digest of an uninterrupted run (module-scoped, one per algorithm)
   budget     --train.max-minutes 0.001 stops at a chunk boundary and finalizes (summary, fewer iterations)
-  nonfinite  --train.fault-nan-grad-from 5 --train.max-nonfinite 2: exit 3 (mairl, mgail: the algorithms with a
+  nonfinite  MAIRL_FAULT_NAN_GRAD_FROM=5 --train.max-nonfinite 2: exit 3 (mairl, mgail: the algorithms with a
              non-finite guard); a sweep keeps going and lists the seeds under `halted`
 
 maxent_irl and lp_irl are left out: they are one-shot tabular solvers with no training loop to interrupt.
@@ -27,6 +27,7 @@ import pytest
 
 from conftest import SLOW
 from mairl_jax import cli
+from mairl_jax.core.trainer import FAULT_ENV
 from mairl_jax.sweep import command as sweep
 
 ITERATIONS, CHUNK = 20, 5
@@ -115,7 +116,7 @@ CASES = [pytest.param(algo, case, id=f"{algo}-{case}", marks=[SLOW] if (algo, ca
 
 
 @pytest.mark.parametrize("algo,case", CASES)
-def test_interrupt_budget_and_halt_through_the_host_loop(algo, case, reference, tmp_path):
+def test_interrupt_budget_and_halt_through_the_host_loop(algo, case, reference, tmp_path, monkeypatch):
     run_dir = tmp_path / "run"
     if case == "sigterm":
         res = _run(algo, run_dir, signal_on_mark=True)
@@ -136,7 +137,8 @@ def test_interrupt_budget_and_halt_through_the_host_loop(algo, case, reference, 
         assert (_point(algo, run_dir) / "checkpoints").exists()
         assert all("return_mean" in s and "state_digest" in s for s in _summaries(algo, run_dir))  # finalized
     else:
-        res = _run(algo, run_dir, "--train.fault-nan-grad-from", "5", "--train.max-nonfinite", "2")
+        monkeypatch.setenv(FAULT_ENV, "5")  # read when the update is traced: a program of its own
+        res = _run(algo, run_dir, "--train.max-nonfinite", "2")
         if algo == "sweep":  # a sweep does not stop for one seed: every seed is listed as halted after chunk 2
             assert res.returncode == 0, res.stderr[-3000:]
             halted = json.loads((run_dir / "base" / "sweep.json").read_text())["halted"]

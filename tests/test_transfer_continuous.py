@@ -86,8 +86,9 @@ def test_relabel_reward_equals_the_loaded_reward_function(native_pair):
     do, da = env.spec.obs_dim, env.spec.act_dim
     k = jax.random.split(jax.random.PRNGKey(0), 4)
     obs, act = jax.random.normal(k[0], (64, do)), jax.random.uniform(k[1], (64, da), minval=-1, maxval=1)
-    r = reward.LearnedReward(params=disc.init(k[2], do, da), norm=fit(obs, act, obs, enabled=True),
-                             score=reward._airl_score(cfg, "g"))
+    score, state_only = reward.SCORERS["airl"](cfg, "g")
+    r = reward.LearnedReward(params=disc.init(k[2], do, da), norm=fit(obs, act, obs, enabled=True), score=score,
+                             kind="g", state_only=state_only)
     wrapped = reward.relabel(env, r)
     s = env.reset(k[3])
     a = 0.3 * jnp.ones(da)

@@ -271,7 +271,7 @@ def test_table3_plot_only_adds_the_kept_seeds_of_the_same_command(tmp_path):
             assert row["seeds"] == [0, 1] and row["per_seed"]["return_mean"] == [0.2, 0.6], row
             assert row["kept_seeds"]["seeds"] == [0] and "0123456789" in row["kept_seeds"]["from"]
             meta = {"eval_episodes": 100, "seeds": [0, 1, 2], "commit": "abc", "device": "cpu"}
-            assert "GAIL(s,a): seeds 0 of the same command kept from" in t3.env_table("ur5_reach", [row], meta)
+            assert "GAIL: seeds 0 of the same command kept from" in t3.env_table("ur5_reach", [row], meta)
         else:
             assert row["seeds"] == [1] and "kept_seeds" not in row, row
     out = tmp_path / "out" / "table3.json"

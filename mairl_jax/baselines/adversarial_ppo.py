@@ -28,9 +28,9 @@ from mairl_jax.nets import normalizer
 from mairl_jax.baselines.dispatch import Harness, bind_data, run_loop, start
 from mairl_jax.baselines.ppo import Ppo, PpoState, ppo_config
 from mairl_jax.baselines.gail_discriminator import GailDiscriminator, gail_loss
-from mairl_jax.config import Config, DiscConfig, env_family
+from mairl_jax.config import Config, env_family
 from mairl_jax.data.demos import sample as sample_expert
-from mairl_jax.nets.discriminator import AirlDiscriminator, below_max_accuracy, generator_reward, perturb
+from mairl_jax.nets.discriminator import AirlDiscriminator, below_max_accuracy, generator_reward
 from mairl_jax.core.optim import guarded_step
 from mairl_jax.nets.policy import Policy
 from mairl_jax.core.trainer import disc_loss as airl_disc_loss
@@ -70,11 +70,10 @@ PPO_SETTINGS = {
 }
 
 
-def disc_batches(key: jax.Array, rollout: Rollout, expert: Transitions, batch: int, norm, cfg: DiscConfig):
-    """(policy [batch], expert [batch]) transitions for one D step, with cfg.input_noise applied."""
-    k_pol, k_exp, k_np, k_ne = jax.random.split(key, 4)
-    return (perturb(k_np, sample_rollout(k_pol, rollout, batch), norm, cfg.input_noise),
-            perturb(k_ne, sample_expert(k_exp, expert, batch), norm, cfg.input_noise))
+def disc_batches(key: jax.Array, rollout: Rollout, expert: Transitions, batch: int):
+    """(policy [batch], expert [batch]) transitions for one D step."""
+    k_pol, k_exp, _, _ = jax.random.split(key, 4)  # 4: the streams of runs made when D's inputs could be noised
+    return sample_rollout(k_pol, rollout, batch), sample_expert(k_exp, expert, batch)
 
 
 def sample_rollout(key: jax.Array, rollout: Rollout, n: int) -> Transitions:
@@ -114,7 +113,7 @@ class GailCritic:
         return self.disc.init(key, obs_dim, act_dim)
 
     def loss(self, params, policy_params, norm, rollout, expert, key):
-        return gail_loss(params, self.disc, norm, *disc_batches(key, rollout, expert, self.batch, norm, self.disc.cfg))
+        return gail_loss(params, self.disc, norm, *disc_batches(key, rollout, expert, self.batch))
 
     def reward(self, params, norm, obs, act, next_obs, term, logp):
         return self.disc.reward(params, norm.obs(obs), norm.act(act)) - self.entropy_weight * logp
@@ -136,7 +135,7 @@ class AirlCritic:
 
     def loss(self, params, policy_params, norm, rollout, expert, key):
         return airl_disc_loss(params, self.disc, self.policy, policy_params, norm,
-                              *disc_batches(key, rollout, expert, self.batch, norm, self.disc.cfg))
+                              *disc_batches(key, rollout, expert, self.batch))
 
     def reward(self, params, norm, obs, act, next_obs, term, logp):
         f = self.disc.f(params, norm.obs(obs), norm.act(act), norm.obs(next_obs), term)

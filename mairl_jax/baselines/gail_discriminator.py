@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from mairl_jax.config import DiscConfig
-from mairl_jax.nets.discriminator import bce_loss, disc_metrics, input_grad_penalty
+from mairl_jax.nets.discriminator import bce_loss, disc_metrics
 from mairl_jax.nets.networks import MLP
 from mairl_jax.types import Transitions
 
@@ -69,6 +69,4 @@ def gail_loss(params, disc: GailDiscriminator, norm, pol: Transitions, exp: Tran
     l_exp = logit_fn(norm.obs(exp.obs), norm.act(exp.act))
     l_pol = logit_fn(norm.obs(pol.obs), norm.act(pol.act))
     loss = bce_loss(l_exp, l_pol)
-    if disc.cfg.grad_penalty > 0:
-        loss = loss + disc.cfg.grad_penalty * input_grad_penalty(logit_fn, norm.obs(exp.obs), norm.act(exp.act))
     return loss, disc_metrics(loss, l_exp, l_pol)

@@ -32,7 +32,6 @@ class PathwiseSpec:
     gamma: float
     entropy_weight: float
     truncation: int = 0  # cut the state gradient every k steps (0 = never)
-    gate: float = 0.0  # cut the model gradient where the normalised one-step error exceeds this (0 = off)
     imagined: bool = False  # use F's values instead of the real next states
     discount_restart: str = "episode"  # gamma^k restarts at episode starts (`episode`) or at every cut too (`block`)
 
@@ -151,8 +150,6 @@ def model_objective(fns: ReplayFns, rollout: Rollout, norm: Normalizer, dyn_carr
             s_next = pred + sg(jnp.clip(pred, norm.obs_lo, norm.obs_hi) - pred)
         else:
             s_next = pred + sg(tr.next_obs - pred)
-            if spec.gate > 0:
-                s_next = jnp.where((err > spec.gate)[:, None], sg(tr.next_obs), s_next)
         f = fns.f(s_hat, act, s_next, tr.term)
         r_obj = generator_reward(f, objective_logp[0] if objective_logp else logp, spec.entropy_weight)
         tail = 0.0 if fns.value is None else jnp.where(boot_t, spec.gamma * fns.value(s_next), 0.0)

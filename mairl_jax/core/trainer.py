@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import os
 
 import jax
 import jax.numpy as jnp
@@ -23,7 +24,7 @@ from mairl_jax.nets import normalizer
 from mairl_jax.config import Config
 from mairl_jax.nets.critic import Critic, lambda_returns
 from mairl_jax.data.demos import sample as sample_expert
-from mairl_jax.nets.discriminator import AirlDiscriminator, batch_f, bce_loss, below_max_accuracy, disc_metrics, input_grad_penalty, logit, perturb, rollout_rewards
+from mairl_jax.nets.discriminator import AirlDiscriminator, batch_f, bce_loss, below_max_accuracy, disc_metrics, logit, rollout_rewards
 from mairl_jax.nets.dynamics import DynamicsModel
 from mairl_jax.core.optim import guarded_step
 from mairl_jax.nets.policy import Policy
@@ -34,6 +35,20 @@ from mairl_jax.types import Rollout, Transitions
 sg = jax.lax.stop_gradient
 
 
+# Testing aid (tests/test_reliability.py): from this iteration on the policy gradient is NaN. An environment
+# variable read when the update is traced, so it is in no user's config and no run record.
+FAULT_ENV = "MAIRL_FAULT_NAN_GRAD_FROM"
+
+
+def fault_nan_grad_from() -> int:
+    """$MAIRL_FAULT_NAN_GRAD_FROM as an iteration (-1 = unset: no fault)."""
+    value = os.environ.get(FAULT_ENV, "-1")
+    try:
+        return int(value)
+    except ValueError:
+        raise ValueError(f"{FAULT_ENV}={value!r} is not an integer iteration") from None
+
+
 def airl_logits(disc_params, disc: AirlDiscriminator, policy: Policy, policy_params, norm, batch: Transitions):
     """D's logits f(s, a, s') - log pi(a | s) on transitions [B]: [B]."""
     return logit(batch_f(disc, disc_params, norm, batch), policy.log_prob(policy_params, norm.obs(batch.obs), batch.act))
@@ -41,14 +56,9 @@ def airl_logits(disc_params, disc: AirlDiscriminator, policy: Policy, policy_par
 
 def disc_loss(disc_params, disc: AirlDiscriminator, policy: Policy, policy_params, norm, pol: Transitions,
               exp: Transitions):
-    """AIRL BCE on B policy [B] and B expert [B] transitions; log pi of both under the current policy (no grad),
-    plus disc.cfg.grad_penalty times the R1 penalty of f on the expert inputs."""
+    """AIRL BCE on B policy [B] and B expert [B] transitions; log pi of both under the current policy (no grad)."""
     l_exp, l_pol = (airl_logits(disc_params, disc, policy, sg(policy_params), norm, b) for b in (exp, pol))
     loss = bce_loss(l_exp, l_pol)
-    if disc.cfg.grad_penalty > 0:
-        loss = loss + disc.cfg.grad_penalty * input_grad_penalty(
-            lambda o, a, o2: disc.f(disc_params, o, a, o2, exp.term), norm.obs(exp.obs), norm.act(exp.act),
-            norm.obs(exp.next_obs))
     return loss, disc_metrics(loss, l_exp, l_pol)
 
 
@@ -76,7 +86,7 @@ class Mairl:
     def pathwise(self) -> PathwiseSpec:
         t = self.cfg.train
         imagined = t.gradient == "imagined"
-        return PathwiseSpec(gamma=t.gamma, entropy_weight=t.entropy_weight, gate=t.gate, imagined=imagined,
+        return PathwiseSpec(gamma=t.gamma, entropy_weight=t.entropy_weight, imagined=imagined,
                             truncation=t.imagined_horizon if imagined else t.truncation,
                             discount_restart=t.discount_restart)
 
@@ -104,9 +114,6 @@ class Mairl:
         # the initial policy is the EXPERT's action marginal (its own std, not the floored one): see Policy.init
         pol_p = self.policy.init(k_pol, s.obs_dim, normalizer.fit(expert.obs, expert.act, expert.next_obs,
                                                                    enabled=not s.discrete), expert.act)
-        if self.cfg.policy.bc_init_steps > 0:  # its own key stream: the other init keys stay as without it
-            pol_p, _ = cloning.clone_expert(self.policy, pol_p, norm, expert, jax.random.fold_in(key, 11),
-                                            self.cfg.policy.bc_init_steps, self.cfg.policy.bc_batch, tx_pol)
         disc_p = self.disc.init(k_disc, s.obs_dim, s.act_dim)
         dyn_p = self.dynamics.init(k_dyn)
         zero = jnp.int32(0)
@@ -162,10 +169,9 @@ class Mairl:
 
         def one(carry, k):
             params, opt = carry
-            k_pol, k_exp, k_noise = jax.random.split(k, 3)
+            k_pol, k_exp, _ = jax.random.split(k, 3)  # 3: the streams of runs made when D's inputs could be noised
             pol = rb.sample(state.buffer, k_pol, cfg.batch, cfg.recent_iters * self.cfg.train.horizon)
             exp = sample_expert(k_exp, expert, cfg.batch)
-            pol, exp = (perturb(kk, b, state.norm, cfg.input_noise) for kk, b in zip(jax.random.split(k_noise), (pol, exp)))
             (_, m), grads = jax.value_and_grad(self.disc_loss_fn(state, pol, exp), has_aux=True)(params)
             gate = below_max_accuracy(m, cfg.max_accuracy)
             params, opt, _ = guarded_step(tx, params, opt, grads, gate)
@@ -247,8 +253,9 @@ class Mairl:
     def apply_policy_grad(self, state: TrainState, grads):
         """Clipped Adam step after the warm-up; non-finite gradients are skipped and counted."""
         t = self.cfg.train
-        if t.fault_nan_grad_from >= 0:  # testing aid: poison the gradient from a given iteration on
-            poison = jnp.where(state.iteration >= t.fault_nan_grad_from, jnp.nan, 1.0)
+        fault_from = fault_nan_grad_from()
+        if fault_from >= 0:
+            poison = jnp.where(state.iteration >= fault_from, jnp.nan, 1.0)
             grads = jax.tree.map(lambda g: g * poison, grads)
         params, opt, finite = guarded_step(self.optimizers()[0], state.policy_params, state.policy_opt, grads)
         active = state.iteration >= t.warmup_iters

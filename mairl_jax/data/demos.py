@@ -1,4 +1,4 @@
-"""Expert demonstration files: `load` / `save` (format 1: `demo_format`; its rules: `demo_checks`), flat
+"""Expert demonstration files: `load` / `save` (format 1: `data.format`; its rules: `data.checks`), flat
 transitions for the discriminator (`to_transitions`, `sample`). The command line is `mairl_jax.data.cli`.
 
 `load` validates everything and raises `DemoError` with a one-line message of the form

@@ -18,7 +18,7 @@ available: the AIRL shaping term needs it, and a time-limit truncation must not 
 Keys beyond these are ignored (and never read, so they cannot smuggle a pickle in). For discrete envs
 (`EnvSpec.discrete`) every `act` row is one-hot.
 
-The rules are checked by `demo_checks.validate`; files are read and written by `data.load` / `data.save`.
+The rules are checked by `data.checks.validate`; files are read and written by `data.load` / `data.save`.
 """
 from __future__ import annotations
 
@@ -56,7 +56,7 @@ def episode_starts(lengths: np.ndarray) -> np.ndarray:
 @dataclasses.dataclass(frozen=True, eq=False)  # eq=False: == on numpy fields would be ambiguous
 class Demonstrations(Episodes):
     """Expert episodes as numpy arrays, laid out exactly as in the file (see the module docstring): the fields,
-    counts and returns of envs.base.Episodes, validated (demo_checks; ep_len each >= 1).
+    counts and returns of envs.base.Episodes, validated (data.checks; ep_len each >= 1).
 
     env: env name.
     obs: float32 [sum(ep_len) + E, obs_dim], s_0..s_L of each episode, concatenated.

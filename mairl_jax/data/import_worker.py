@@ -15,7 +15,7 @@ Exit 2: ERROR.txt holds one line (the reason, naming the file that could not be 
 an interpreter crash) is reported by the parent. Only the standard library, numpy and the reader packages are
 imported here (pyarrow for imitation's HuggingFace `datasets` directories, h5py for Minari), never jax.
 
-Episodes are returned as stored; the parent applies our rules (demo_checks) and the time-limit semantics.
+Episodes are returned as stored; the parent applies our rules (data.checks) and the time-limit semantics.
 """
 from __future__ import annotations
 

@@ -93,12 +93,16 @@ def _one_line(text: str) -> str:
 
 # --- reading, in a child process ------------------------------------------------------------------------------------
 def _worker_env() -> dict:
-    """The child's environment: ours, with this package's root first on PYTHONPATH."""
+    """The child's environment: ours, without a faulthandler (a reader's crash is reported by its signal)."""
     env = dict(os.environ)
-    root = str(Path(__file__).resolve().parents[2])  # the directory holding the mairl_jax package
-    env["PYTHONPATH"] = os.pathsep.join([root] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
     env.pop("PYTHONFAULTHANDLER", None)
     return env
+
+
+# The worker runs as a file, not as `-m mairl_jax.data.import_worker`: importing it through the package would
+# import mairl_jax.data and with it jax (~2 s per source), which the decoding never needs.
+_WORKER = str(Path(__file__).with_name("import_worker.py"))
+_RUN_FILE = "import runpy, sys; sys.argv = sys.argv[1:]; runpy.run_path(sys.argv[0], run_name='__main__')"
 
 
 def _signal_name(number: int) -> str:
@@ -115,7 +119,7 @@ def read_source(kind: str, source: str, timeout: float = READ_TIMEOUT_S) -> tupl
     end (int, int)}], meta {env_id, dataset_id, format}); every failure an ImportFailure naming `source`."""
     with tempfile.TemporaryDirectory(prefix="mairl_import_") as tmp:
         result, error = os.path.join(tmp, "result.npz"), os.path.join(tmp, "error.txt")
-        cmd = [sys.executable, "-m", "mairl_jax.data.import_worker", kind, os.path.abspath(source), result, error]
+        cmd = [sys.executable, "-c", _RUN_FILE, _WORKER, kind, os.path.abspath(source), result, error]
         try:
             proc = subprocess.run(cmd, env=_worker_env(), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                   stderr=subprocess.DEVNULL, timeout=timeout)

@@ -82,23 +82,6 @@ def rollout_rewards(disc, disc_params, norm, rollout, entropy_weight: float) -> 
     return f, generator_reward(f, rollout.logp, entropy_weight)
 
 
-def perturb(key: jax.Array, batch, norm, noise: float):
-    """D's input noise: batch (Transitions [B]) with N(0, noise^2) added to obs, act and next_obs in normalised
-    units (noise * the expert std in raw units); noise = 0 returns the batch unchanged."""
-    if noise <= 0:
-        return batch
-    k_o, k_a, k_n = jax.random.split(key, 3)
-    jitter = lambda k, x, std: x + noise * std * jax.random.normal(k, x.shape)
-    return batch.replace(obs=jitter(k_o, batch.obs, norm.obs_std), act=jitter(k_a, batch.act, norm.act_std),
-                         next_obs=jitter(k_n, batch.next_obs, norm.obs_std))
-
-
-def input_grad_penalty(logit_fn, *inputs: jax.Array) -> jax.Array:
-    """R1 penalty []: mean over the batch of ||d logit / d inputs||^2; logit_fn(*inputs [B, ...]) -> [B]."""
-    grads = jax.grad(lambda *x: jnp.sum(logit_fn(*x)), argnums=tuple(range(len(inputs))))(*inputs)
-    return jnp.mean(sum(jnp.sum(g.reshape(g.shape[0], -1) ** 2, -1) for g in grads))
-
-
 def bce_loss(expert_logits: jax.Array, policy_logits: jax.Array) -> jax.Array:
     """Sigmoid binary cross-entropy, expert label 1, policy label 0; mean over both batches [B]."""
     return 0.5 * (jnp.mean(jax.nn.softplus(-expert_logits)) + jnp.mean(jax.nn.softplus(policy_logits)))

@@ -23,7 +23,7 @@ import shutil
 from pathlib import Path
 from typing import Any, Optional
 
-from mairl_jax.config import Config, to_dict
+from mairl_jax.config import RETIRED, Config, flatten, to_dict
 from mairl_jax.store.fsio import atomic_write_text, one_line
 
 _CONFIG = "config.json"
@@ -100,18 +100,6 @@ def write_config(run_dir: str | os.PathLike, config: dict) -> None:
     atomic_write_text(Path(run_dir) / _CONFIG, text)
 
 
-def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
-    """Nested dicts to {'a.b': value}; an empty dict stays a value of its own."""
-    flat = {}
-    for key, value in d.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, dict) and value:
-            flat.update(_flatten(value, name + "."))
-        else:
-            flat[name] = value
-    return flat
-
-
 def _show(value: Any) -> str:
     """A config value as it should read in a diff line."""
     if value is _MISSING:
@@ -129,7 +117,7 @@ def _raised(old: Any, new: Any) -> bool:
 def config_defaults(prefix: str = "") -> dict[str, Any]:
     """{prefix + dotted key: value} of every Config field's dataclass default (JSON values): what a key that a
     saved config.json predates loads as (config.from_dict)."""
-    return {prefix + k: v for k, v in _flatten(json.loads(json.dumps(to_dict(Config())))).items()}
+    return {prefix + k: v for k, v in flatten(json.loads(json.dumps(to_dict(Config())))).items()}
 
 
 def check_config(run_dir: str | os.PathLike, config: dict, extendable: tuple[str, ...] = (),
@@ -159,9 +147,10 @@ def check_config(run_dir: str | os.PathLike, config: dict, extendable: tuple[str
     current = json.loads(json.dumps(config))
     if saved == current:
         return {}
-    new = _flatten(current)
+    new = flatten(current)
     defaults = {key: value for key, value in (missing_as or {}).items() if key in new}  # not keys the record omits
-    old = {**defaults, **_flatten(saved)}
+    old = {key: value for key, value in {**defaults, **flatten(saved)}.items()
+           if not (key in RETIRED and value == RETIRED[key])}  # a removed field at the value it always had
     changed = {key: (old.get(key, _MISSING), new.get(key, _MISSING)) for key in old.keys() | new.keys()
                if old.get(key, _MISSING) != new.get(key, _MISSING) and key not in ignore}
     if not changed:

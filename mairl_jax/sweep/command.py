@@ -13,7 +13,7 @@ loop is `loop.drive` with loop's rows, halt check, checkpoints, budget, signals 
   whose true gradient is zero (softmax-invariant biases). What tests/test_sweep.py checks instead: the
   collected data (replay buffer, env states, PRNG keys, counters) stays bitwise equal, and the learned policy,
   reward and model agree within float tolerance. Two sweeps on the same devices are bitwise equal, padded or not.
-* the state is `vmap(program.init)` and the chunk `jit(vmap(program.chunk))` (sweep_program.SeedSweep), with
+* the state is `vmap(program.init)` and the chunk `jit(vmap(program.chunk))` (sweep.program.SeedSweep), with
   the seed axis (the leading axis of every state leaf) sharded over the devices of a 1-D Mesh named 'seed'
   (`NamedSharding(mesh, P('seed'))`); the program's data (the expert) is replicated. No pmap.
 * a seed count that is not a multiple of the device count is PADDED: seeds S..S_pad-1 are computed with the
