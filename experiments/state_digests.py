@@ -17,6 +17,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from experiments.provenance import device
+
 ROOT = Path(__file__).resolve().parent.parent
 CASES = {
     "gridworld-mairl-s": ["--env", "gridworld", "--algo", "mairl", "--reward-input", "s"],
@@ -44,6 +46,13 @@ def run_case(repo: Path, name: str, root: Path) -> str | None:
     return json.loads((run_dir / "summary.json").read_text())["state_digest"]
 
 
+def checkout_commit(repo: Path) -> str:
+    """The short commit of a checkout, `+changes` when its tracked files differ from it."""
+    git = lambda *args: subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True).stdout.strip()
+    return (git("rev-parse", "--short", "HEAD") or "unknown") + ("+changes" if git("status", "--porcelain", "-uno")
+                                                                 else "")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--repo", default=str(ROOT), help="the checkout whose code runs (default: this one)")
@@ -60,16 +69,21 @@ def main(argv: list[str] | None = None) -> int:
         for name in names:
             digests[name] = run_case(Path(a.repo).resolve(), name, Path(tmp))
             print(f"{name}: {digests[name]}", flush=True)
+    record = {"commit": checkout_commit(Path(a.repo)), "device": device(), "command": "python -m "
+              "experiments.state_digests " + " ".join(argv if argv is not None else sys.argv[1:]), "digests": digests}
+    code = 0 if all(digests.values()) else 1
+    if a.compare:
+        ref = json.loads(Path(a.compare).read_text())
+        differ = [n for n in names if n in ref["digests"] and ref["digests"][n] != digests[n]]
+        missing = sorted(set(names) ^ set(ref["digests"]))
+        record["compared_with"] = {"commit": ref.get("commit"), "equal": [n for n in names if n not in differ and n
+                                                                          in ref["digests"]], "differ": differ}
+        print(f"{len(names) - len(differ)} / {len(names)} digests equal to {a.compare} ({ref.get('commit')})"
+              + (f"; differ: {', '.join(differ)}" if differ else "") + (f"; only one side: {missing}" if missing else ""))
+        code = 1 if differ else code
     if a.out:
-        Path(a.out).write_text(json.dumps({"repo": str(a.repo), "digests": digests}, indent=1) + "\n")
-    if not a.compare:
-        return 0 if all(digests.values()) else 1
-    ref = json.loads(Path(a.compare).read_text())["digests"]
-    differ = [n for n in names if n in ref and ref[n] != digests[n]]
-    missing = sorted(set(names) ^ set(ref))
-    print(f"{len(names) - len(differ)} / {len(names)} digests equal to {a.compare}"
-          + (f"; differ: {', '.join(differ)}" if differ else "") + (f"; only one side: {missing}" if missing else ""))
-    return 1 if differ or not all(digests.values()) else 0
+        Path(a.out).write_text(json.dumps(record, indent=1) + "\n")
+    return code
 
 
 if __name__ == "__main__":
