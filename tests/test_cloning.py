@@ -90,8 +90,7 @@ def test_expert_term_raises_the_expert_likelihood_and_its_validation():
     for i in range(20):
         moved = step(moved, data.sample(jax.random.PRNGKey(i), expert, 64))
     assert nll(moved) < nll(state) - 0.2, (nll(moved), nll(state))
-    _, m = jax.jit(algo.update)(state, expert)
-    assert np.isfinite(float(m["expert_term"])) and np.isfinite(float(m["policy_loss"]))
+    # (the term inside a whole update, in every gradient mode: tests/test_mujoco_modes.py)
     for other in ("mgail", "gail"):
         try:
             check_config(dataclasses.replace(algo.cfg, algo=other))

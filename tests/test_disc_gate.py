@@ -10,6 +10,8 @@ from envs import registry
 from mairl_jax import data
 from mairl_jax.config import preset_config
 from mairl_jax.nets.discriminator import below_max_accuracy
+from mairl_jax.core import buffer as rb
+from mairl_jax.core.rollout import collect
 from mairl_jax.core.trainer import Mairl
 
 
@@ -27,7 +29,8 @@ def _expert(spec, steps=20, seed=0):
 
 
 def _disc_change(max_accuracy: float):
-    """(|D params after 2 iterations - before|, mean disc_updated) on tiny pointmass."""
+    """(|D params after 2 D updates - before|, mean disc_updated) on tiny pointmass. Only Mairl.update_disc is
+    compiled (the gate lives there), on a replay buffer filled by one collection: a fraction of update's compile."""
     cfg = preset_config("pointmass", "tiny")
     cfg = dataclasses.replace(cfg, disc=dataclasses.replace(cfg.disc, max_accuracy=max_accuracy, updates_per_iter=2),
                               train=dataclasses.replace(cfg.train, warmup_iters=0, horizon=4))
@@ -35,9 +38,12 @@ def _disc_change(max_accuracy: float):
     expert = _expert(env.spec)
     algo = Mairl(cfg, env)
     state0 = algo.init(jax.random.PRNGKey(0), expert)
-    update = jax.jit(algo.update)
-    state, m1 = update(state0, expert)
-    state, m2 = update(state, expert)
+    _, rollout = collect(env, algo.policy, state0.norm, state0.policy_params, state0.env_state,
+                         jax.random.PRNGKey(1), cfg.train.horizon)
+    state0 = state0.replace(buffer=rb.add(state0.buffer, rollout))
+    update = jax.jit(algo.update_disc)
+    state, m1 = update(state0, jax.random.PRNGKey(2), expert)
+    state, m2 = update(state, jax.random.PRNGKey(3), expert)
     diff = sum(float(jnp.sum(jnp.abs(a - b))) for a, b in
                zip(jax.tree.leaves(state.disc_params), jax.tree.leaves(state0.disc_params)))
     return diff, 0.5 * (float(m1["disc_updated"]) + float(m2["disc_updated"]))

@@ -109,8 +109,10 @@ def reference(tmp_path_factory):
 
 
 # Slow-only (MAIRL_SLOW_TESTS=1), for the CI budget: the cases whose harness another case already runs through
-# the same code (mgail: trainer.Mairl with another D; gail / gan_gcl: adversarial_ppo's harness as airl's).
-SLOW_CASES = {("mgail", "sigterm"), ("mgail", "nonfinite"), ("gail", "sigterm"), ("gan_gcl", "sigterm")}
+# the same code (mgail: trainer.Mairl with another D; gail / gan_gcl: adversarial_ppo's harness as airl's). Each
+# costs its algorithm's compile; tests/test_baselines.py runs those three harnesses' chunks (what the loop calls), and
+# tests/test_reward_load.py makes and loads gail's and gan_gcl's run dirs.
+SLOW_CASES = {(algo, case) for algo in ("mgail", "gail", "gan_gcl") for case in ("sigterm", "budget", "nonfinite")}
 CASES = [pytest.param(algo, case, id=f"{algo}-{case}", marks=[SLOW] if (algo, case) in SLOW_CASES else [])
          for algo in ALGO_ARGS for case in ("sigterm", "budget", "nonfinite") if case != "nonfinite" or algo in GUARDED]
 

@@ -88,10 +88,11 @@ def test_killed_run_resumes_to_the_same_state(run_cli, straight, tmp_path):
 def test_changed_config_is_refused_with_a_diff_unless_force_new(run_cli, straight, tmp_path):
     import shutil
     shutil.copy(straight / "config.json", tmp_path / "config.json")
-    res = run_cli(*SHORT, "--seed", "0", "--run-dir", str(tmp_path), "--disc.hidden", "64")
+    # a setting that changes no compiled program: the --force-new run loads straight's programs from the cache
+    res = run_cli(*SHORT, "--seed", "0", "--run-dir", str(tmp_path), "--train.checkpoint-every", "2")
     assert res.returncode == 2
-    assert "disc.hidden: 32 -> 64" in res.stderr and "Traceback" not in res.stderr
-    res = run_cli(*SHORT, "--seed", "0", "--run-dir", str(tmp_path), "--disc.hidden", "64", "--force-new",
+    assert "train.checkpoint_every: 1 -> 2" in res.stderr and "Traceback" not in res.stderr
+    res = run_cli(*SHORT, "--seed", "0", "--run-dir", str(tmp_path), "--train.checkpoint-every", "2", "--force-new",
                   "--train.iterations", "10")
     assert res.returncode == 0, res.stderr[-2000:]
 

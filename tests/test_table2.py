@@ -245,10 +245,10 @@ def test_reuse_assembles_the_table_from_runs_made_elsewhere(tmp_path, monkeypatc
 
 # ------------------------------------------------------------------------------------------ one real quick run
 def test_quick_bc_run(tmp_path):
-    """--quick (tiny preset) BC on halfcheetah, 1 seed, shortened to 1000 iterations (about 1 min here)."""
+    """--quick (tiny preset) BC on halfcheetah, 1 seed, shortened to 100 iterations (one chunk)."""
     out = tmp_path / "out" / "table2.json"
-    code = t2.main(["--quick", "--envs", "halfcheetah", "--only", "bc", "--seeds", "1", "--iterations", "1000",
-                    "--runs-dir", str(tmp_path / "runs"), "--out", str(out)])
+    code = t2.main(["--quick", "--envs", "halfcheetah", "--only", "bc", "--seeds", "1", "--iterations", "100",
+                    "--runs-dir", str(tmp_path / "runs"), "--out", str(out), "--", "--train.iters-per-chunk", "100"])
     assert code == 0, out
     doc = json.loads(out.read_text())
     bc = [r for r in doc["records"] if r["key"] == "bc"][0]

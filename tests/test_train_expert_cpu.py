@@ -51,6 +51,9 @@ def _check_sim(env_name: str, steps: int, iterations: int | None = None) -> dict
     return res
 
 
+# Slow-only, for the CI budget: the same envs.native_mujoco.match_mjx on halfcheetah (and ant) is in CI through
+# tests/test_native_mujoco.py::test_matches_mjx_float64; this case adds only the script's --check-sim wrapper.
+@SLOW
 def test_native_matches_mjx_halfcheetah():
     res = _check_sim("halfcheetah", 30)
     assert max(res["obs_err"]) < TOL_X64, res["obs_err"]
