@@ -32,9 +32,10 @@ def _fake_expert(spec, episodes=2, steps=10, seed=0):
 
 # ant-sim compiles MAIRL's update through the MJX step's VJP: ~230 CPU-s even at XLA's cheapest level, and
 # ant-imagined ~50 CPU-s, so the fast suite runs the sim and imagined modes on the pure-JAX pointmass (the same
-# trainer path; a brax env's path is halfcheetah-model's) and the ant cases only slow.
-CASES = [("halfcheetah", "model"), pytest.param("ant", "imagined", marks=SLOW), pytest.param("ant", "sim", marks=SLOW),
-         ("pointmass", "sim"), ("pointmass", "imagined")]
+# trainer path) and the brax cases only slow: MAIRL's model mode on a brax env through the native engine is in CI
+# as tests/test_ur5.py::test_tiny_mairl_run_through_the_cli (ur5_reach, the CLI end to end).
+CASES = [pytest.param("halfcheetah", "model", marks=SLOW), pytest.param("ant", "imagined", marks=SLOW),
+         pytest.param("ant", "sim", marks=SLOW), ("pointmass", "sim"), ("pointmass", "imagined")]
 
 
 @pytest.mark.parametrize("env_name,gradient", CASES, ids=["halfcheetah-model", "ant-imagined", "ant-sim",
