@@ -2,11 +2,12 @@
 trainer, experiments/train_expert_cpu.py, with --tiny) writes demonstrations and a meta file, and the CLI trains a
 tiny MAIRL on those demonstrations (`--preset tiny --demos FILE`).
 
-Parametrized over envs.registry.names() at collection time, so a newly registered env is covered without an edit
-here. Both steps run in subprocesses with the CLI's environment (conftest.cli_env: CPU, the shared compilation
-cache). Cost: each env compiles the PPO trainer, the recorder and a MAIRL harness, tens of seconds of XLA compile
-per env (minutes for the big MJX models), so every case is SLOW (runs with MAIRL_SLOW_TESTS=1) except the cheapest
-one, gridworld (pure JAX, one-hot actions), which runs in CI and exercises both steps.
+Parametrized over envs.registry.names() at collection time, so a newly registered env is covered without an edit here.
+Both steps run in subprocesses with the CLI's environment (conftest.cli_env: CPU, the shared compilation cache; the
+MJX recorders at XLA's default optimisation level, _expert_env). Cost: each env compiles the PPO trainer, the recorder
+and a MAIRL harness, tens of seconds of XLA compile per env (minutes for the big MJX models), so every case is SLOW
+(runs with MAIRL_SLOW_TESTS=1) except the cheapest one, gridworld (pure JAX, one-hot actions), which runs in CI and
+exercises both steps.
 """
 from __future__ import annotations
 
@@ -17,15 +18,22 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import ROOT, SLOW, cli_command, cli_env
+from conftest import ROOT, SLOW, cli_command, cli_env, default_opt_env
 from envs import registry
 
 CI_ENV = "gridworld"  # the one case the CI suite runs
 TINY_EPISODES, TINY_MAX_LEN = 2, 20  # experiments.train_expert_cpu --tiny: 2 demo episodes of at most 20 steps
 
 
-def _run(args: list[str], timeout: int = 1200) -> subprocess.CompletedProcess:
-    return subprocess.run(args, cwd=ROOT, env=cli_env(), capture_output=True, text=True, timeout=timeout)
+def _run(args: list[str], env: dict | None = None, timeout: int = 1200) -> subprocess.CompletedProcess:
+    return subprocess.run(args, cwd=ROOT, env=env or cli_env(), capture_output=True, text=True, timeout=timeout)
+
+
+def _expert_env(name: str) -> dict:
+    """The expert trainer's environment. Where it records on MJX (an env that takes a backend) it runs at XLA's
+    default optimisation level, as `make expert` does: MJX programs built at the suite's cheapest level run so slowly
+    that pusher's tiny recording passed 20 minutes (85 s in all at the default level, 2-core CPU)."""
+    return default_opt_env() if "backend" in registry.info(name).options else cli_env()
 
 
 def _spec(name: str):
@@ -40,7 +48,7 @@ def test_expert_then_tiny_mairl(name, tmp_path):
 
     experts = tmp_path / "experts"
     proc = _run([sys.executable, "-m", "experiments.train_expert_cpu", "--env", name, "--tiny", "--no-html",
-                 "--out-dir", str(experts)])
+                 "--out-dir", str(experts)], env=_expert_env(name))
     assert proc.returncode == 0, f"expert trainer failed on {name}:\n{proc.stderr[-4000:]}"
 
     spec = _spec(name)
