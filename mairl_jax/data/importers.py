@@ -100,7 +100,8 @@ def _worker_env() -> dict:
 
 
 # The worker runs as a file, not as `-m mairl_jax.data.import_worker`: importing it through the package would
-# import mairl_jax.data and with it jax (~2 s per source), which the decoding never needs.
+# import mairl_jax.data and with it jax (~2 s per source), which the decoding never needs. Through runpy, not
+# `python FILE`: that would put mairl_jax/data/ first on sys.path, where format.py and cli.py shadow other modules.
 _WORKER = str(Path(__file__).with_name("import_worker.py"))
 _RUN_FILE = "import runpy, sys; sys.argv = sys.argv[1:]; runpy.run_path(sys.argv[0], run_name='__main__')"
 
