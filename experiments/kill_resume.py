@@ -58,7 +58,8 @@ def _argv(case: str) -> list[str]:
 def _total(case: str) -> int:
     """The case's --train.iterations (the last one given)."""
     argv = _argv(case)
-    return int(argv[len(argv) - 1 - argv[::-1].index("--train.iterations") + 1])
+    last = max(i for i, flag in enumerate(argv) if flag == "--train.iterations")
+    return int(argv[last + 1])
 
 
 def _env(cache: str) -> dict:
