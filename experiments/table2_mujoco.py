@@ -75,7 +75,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments.tables import (EXPERTS, RESULTS, ROOT, fmt_ci, git_commit, parent_on_cpu, probe_device,  # noqa: F401
-                                run_dir, run_one, seed_stats)
+                                run_dir, run_many, run_one, seed_stats)
 from experiments.tables import fmt as _fmt  # noqa: F401  (table3_ur5 and tests use these names here)
 from experiments.tables import rel as _rel
 from experiments.tables import stat as _stat  # noqa: F401
@@ -119,10 +119,13 @@ CURVE = {"sampled": "normalized_return", "mean_action": "normalized_return_mean_
 
 
 # ---------------------------------------------------------------------------------------------------- the plan
-def command(env: str, row: Row, seed, rdir, preset: str, iterations=None, max_minutes=None, extra=()) -> list[str]:
-    """The CLI command of one run."""
-    cmd = [sys.executable, "-m", "mairl_jax.cli", "--env", env, "--algo", row.algo, "--reward-input", row.reward_input,
-           "--seed", str(seed), "--run-dir", str(rdir), "--force-new", "--preset", preset, *row.flags]
+def command(env: str, row: Row, seed, rdir, preset: str, iterations=None, max_minutes=None, extra=(),
+            seeds: int | None = None) -> list[str]:
+    """The CLI command of one run; with `seeds`, the sweep command of seeds 0..seeds-1 (rdir: its --run-dir)."""
+    head = ["-m", "mairl_jax.cli"] if seeds is None else ["-m", "mairl_jax.sweep", "--seeds", str(seeds)]
+    seed_flag = ["--seed", str(seed)] if seeds is None else []
+    cmd = [sys.executable, *head, "--env", env, "--algo", row.algo, "--reward-input", row.reward_input, *seed_flag,
+           "--run-dir", str(rdir), "--force-new", "--preset", preset, *row.flags]
     if iterations is not None:
         cmd += ["--train.iterations", str(iterations)]
     if max_minutes is not None:
@@ -130,22 +133,52 @@ def command(env: str, row: Row, seed, rdir, preset: str, iterations=None, max_mi
     return cmd + list(extra)
 
 
-def job_command(env: str, row: Row, seed, args, rdir=None) -> list[str]:
-    rdir = run_dir(args.runs_dir, env, row.stem, row.reward_input, seed) if rdir is None else rdir
+def swept(row: Row, args) -> bool:
+    """With --sweep, a row whose algorithm has a vmappable program runs all its seeds as one sweep."""
+    from mairl_jax import algos
+
+    return bool(getattr(args, "sweep", False)) and algos.supports(row.algo, algos.SWEEP)
+
+
+def sweep_root(args, env: str, row: Row) -> Path:
+    """A swept row's --run-dir: RUNS/ENV/NAME-RI; seed S's files are in its base/seed_S."""
+    return Path(args.runs_dir) / env / f"{row.stem}-{row.reward_input.replace(',', '')}"
+
+
+def seed_dir(args, env: str, row: Row, seed) -> Path:
+    """The directory of one seed's run files (summary.json, metrics.jsonl, config.json)."""
+    if swept(row, args):
+        return sweep_root(args, env, row) / "base" / f"seed_{seed}"
+    return run_dir(args.runs_dir, env, row.stem, row.reward_input, seed)
+
+
+def cli_command(env: str, row: Row, seed, args, rdir) -> list[str]:
     return command(env, row, seed, rdir, args.preset, args.iterations, args.max_minutes, args.extra)
+
+
+def job_command(env: str, row: Row, seed, args, rdir=None) -> list[str]:
+    """The command that makes seed's run: its CLI run, or its row's sweep (the same for every seed)."""
+    if swept(row, args):
+        root = sweep_root(args, env, row) if rdir is None else rdir
+        return command(env, row, 0, root, args.preset, args.iterations, args.max_minutes, args.extra, args.seeds)
+    return cli_command(env, row, seed, args, seed_dir(args, env, row, seed) if rdir is None else rdir)
 
 
 def template(env: str, row: Row, args) -> str:
     """A row's command with `{seed}` for the seed (stored in the records)."""
-    rdir = _rel(run_dir(args.runs_dir, env, row.stem, row.reward_input, "{seed}"))
+    rdir = _rel(sweep_root(args, env, row) if swept(row, args) else seed_dir(args, env, row, "{seed}"))
     return shlex.join(["python", *job_command(env, row, "{seed}", args, rdir)[1:]])
 
 
 def plan(args) -> list[tuple]:
-    """Every run in order: (env, row, seed, run_dir, command)."""
-    return [(env, row, seed, rdir, job_command(env, row, seed, args, rdir))
-            for env in args.envs for row in args.rows for seed in args.seed_list
-            for rdir in [run_dir(args.runs_dir, env, row.stem, row.reward_input, seed)]]
+    """Every job in order: (env, row, seeds, their run dirs, command); a swept row is one job for all seeds."""
+    jobs = []
+    for env in args.envs:
+        for row in args.rows:
+            groups = [args.seed_list] if swept(row, args) else [[s] for s in args.seed_list]
+            jobs += [(env, row, seeds, [seed_dir(args, env, row, s) for s in seeds],
+                      job_command(env, row, seeds[0], args)) for seeds in groups]
+    return jobs
 
 
 @functools.lru_cache(maxsize=None)
@@ -157,7 +190,7 @@ def _parsed(cli_args: tuple):
 
 def effective_config(env: str, row: Row, args, seed=0, rdir=None):
     """The Config a run's command gives (cli.parse of its flags)."""
-    return _parsed(tuple(job_command(env, row, seed, args, rdir or "runs/table2-label")[3:]))
+    return _parsed(tuple(cli_command(env, row, seed, args, rdir or "runs/table2-label")[3:]))
 
 
 def row_label(env: str, row: Row, args) -> tuple[str, str]:
@@ -198,14 +231,16 @@ def reusable(env: str, row: Row, seed, rdir: Path, args) -> bool:
         return False
 
 
-def execute(cmd: list[str], rdir: Path, device: str, commit: str):
-    """run_one, then RUN/table2_provenance.json on success."""
-    (rdir / PROVENANCE).unlink(missing_ok=True)
-    summary, failure, secs = run_one(cmd, rdir)
-    if failure is None:
-        (rdir / PROVENANCE).write_text(json.dumps({"device": device, "commit": commit, "command": shlex.join(cmd),
-                                                   "process_s": secs}, indent=2) + "\n")
-    return summary, failure, secs
+def execute(cmd: list[str], rdirs: list[Path], device: str, commit: str) -> list[tuple]:
+    """run_many, then RUN/table2_provenance.json in each seed's dir that succeeded; [(summary, failure, secs)]."""
+    for rdir in rdirs:
+        (rdir / PROVENANCE).unlink(missing_ok=True)
+    outcomes, secs = run_many(cmd, rdirs)
+    for rdir, (summary, failure) in zip(rdirs, outcomes):
+        if failure is None:
+            (rdir / PROVENANCE).write_text(json.dumps({"device": device, "commit": commit, "command": shlex.join(cmd),
+                                                       "process_s": secs}, indent=2) + "\n")
+    return [(summary, failure, secs) for summary, failure in outcomes]
 
 
 def progress_line(env: str, method: str, seed, summary: dict | None, failure: dict | None, secs: float,
@@ -220,28 +255,29 @@ def progress_line(env: str, method: str, seed, summary: dict | None, failure: di
 
 
 def run_all(args) -> dict:
-    """Runs (or with --reuse reads back) every run of the plan; {(env, key, seed): (summary, failure, secs,
-    reused)}."""
+    """Runs (or with --reuse reads back) every job of the plan; {(env, key, seed): (summary, failure, secs,
+    reused)}. A swept row is reused only if all its seeds are."""
     from mairl_jax import variants
 
     results, todo = {}, []
-    for env, row, seed, rdir, cmd in plan(args):
+    for env, row, seeds, rdirs, cmd in plan(args):
         name = variants.label(effective_config(env, row, args))
-        if args.reuse and reusable(env, row, seed, rdir, args):
-            summary = json.loads((rdir / "summary.json").read_text())
-            results[(env, row.key, seed)] = (summary, None, 0.0, True)
-            print(progress_line(env, name, seed, summary, None, 0.0, True), flush=True)
+        if args.reuse and all(reusable(env, row, s, d, args) for s, d in zip(seeds, rdirs)):
+            for seed, rdir in zip(seeds, rdirs):
+                summary = json.loads((rdir / "summary.json").read_text())
+                results[(env, row.key, seed)] = (summary, None, 0.0, True)
+                print(progress_line(env, name, seed, summary, None, 0.0, True), flush=True)
         else:
-            todo.append((env, row, seed, rdir, cmd, name))
+            todo.append((env, row, seeds, rdirs, cmd, name))
     commit = git_commit()
     with ThreadPoolExecutor(max_workers=max(1, args.parallel)) as pool:  # threads only wait on CLI processes
-        futures = {pool.submit(execute, cmd, rdir, args.device, commit): (env, row, seed, name)
-                   for env, row, seed, rdir, cmd, name in todo}
+        futures = {pool.submit(execute, cmd, rdirs, args.device, commit): (env, row, seeds, name)
+                   for env, row, seeds, rdirs, cmd, name in todo}
         for fut in as_completed(futures):
-            env, row, seed, name = futures[fut]
-            summary, failure, secs = fut.result()
-            results[(env, row.key, seed)] = (summary, failure, secs, False)
-            print(progress_line(env, name, seed, summary, failure, secs), flush=True)
+            env, row, seeds, name = futures[fut]
+            for seed, (summary, failure, secs) in zip(seeds, fut.result()):
+                results[(env, row.key, seed)] = (summary, failure, secs, False)
+                print(progress_line(env, name, seed, summary, failure, secs), flush=True)
     return results
 
 
@@ -428,7 +464,7 @@ def build_records(args, results: dict) -> tuple[list[dict], dict, dict]:
         for row in args.rows:
             labels[row.key] = row_label(env, row, args)[0]
             seeds = [s for s in args.seed_list if results.get((env, row.key, s), (None,))[0] is not None]
-            rdirs = {s: run_dir(args.runs_dir, env, row.stem, row.reward_input, s) for s in args.seed_list}
+            rdirs = {s: seed_dir(args, env, row, s) for s in args.seed_list}
             per_row[row.key] = {s: curve_rows(rdirs[s], results[(env, row.key, s)][0]) for s in seeds}
         for key in COMPARATORS + CLAIM_ROWS:  # the claim names its rows even where they did not run
             labels.setdefault(key, row_label(env, BY_KEY[key], args)[0])
@@ -441,7 +477,7 @@ def build_records(args, results: dict) -> tuple[list[dict], dict, dict]:
             got = {s: results[(env, row.key, s)] for s in args.seed_list if (env, row.key, s) in results}
             seeds = [s for s, r in got.items() if r[0] is not None]
             sums = [got[s][0] for s in seeds]
-            infos = [_run_info(run_dir(args.runs_dir, env, row.stem, row.reward_input, s)) for s in seeds]
+            infos = [_run_info(seed_dir(args, env, row, s)) for s in seeds]
             curves = per_row[row.key]
             rec = {"env": env, "key": row.key, "method": label, "describe": describe, "algo": row.algo,
                    "reward_input": row.reward_input, "flags": list(row.flags), "seeds": seeds,
@@ -593,7 +629,7 @@ def draw(args, path) -> Path:
         runs = {}
         for row in args.rows:
             seed_rows = [c for s in args.seed_list
-                         if (c := curve_rows(run_dir(args.runs_dir, env, row.stem, row.reward_input, s)))]
+                         if (c := curve_rows(seed_dir(args, env, row, s)))]
             if seed_rows:
                 runs[variants.label(effective_config(env, row, args))] = seed_rows
         for j, (axis, kind) in enumerate(panels):
@@ -651,6 +687,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--max-minutes", type=float, default=None,
                    help="--train.max-minutes M for every run: the equal wall-clock budget")
     p.add_argument("--parallel", type=int, default=1, help="CLI processes at a time (default 1)")
+    p.add_argument("--sweep", action="store_true", help="run each row whose algorithm sweeps (mairl_jax.sweep) as "
+                   "one program of all its seeds (seed S in RUNS/ENV/NAME-RI/base/seed_S)")
     p.add_argument("--reuse", action="store_true", help="read back runs whose summary.json exists and whose "
                    "config.json matches their command, instead of rerunning them")
     p.add_argument("--step-budget", type=float, default=None, help="the equal env-step budget (default: the env "

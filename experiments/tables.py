@@ -8,6 +8,7 @@ seeds (mean and std, a 95 % bootstrap CI of the mean, the interquartile mean).
     iqm(x)               interquartile mean (rliable's: scipy.stats.trim_mean(x, 0.25), implemented here)
     seed_stats(x)        {mean, std, ci95, iqm, n} of the values over seeds
     run_one(cmd, rdir)   one CLI process; (summary, failure, seconds)
+    run_many(cmd, rdirs) one process writing several runs (a sweep); ([(summary, failure)], seconds)
     parent_on_cpu()      this process's own JAX on the CPU, its runs' environment unchanged
     probe_device()       {backend, device} of this machine from a child process (the parent never holds an
                          accelerator its runs need)
@@ -126,17 +127,30 @@ def run_dir(runs_dir, env: str, algo: str, reward_input: str, seed) -> Path:
 def run_one(cmd: list[str], rdir: Path, tail: int = 10) -> tuple[dict | None, dict | None, float]:
     """Runs one CLI process. Returns (summary, None, seconds), or (None, failure, seconds) where failure holds
     the return code and the last `tail` stderr lines (a run that exits 0 without a summary.json also fails)."""
-    (rdir / "summary.json").unlink(missing_ok=True)  # never read a previous run's summary back
+    ((summary, failure),), secs = run_many(cmd, [rdir], tail)
+    return summary, failure, secs
+
+
+def run_many(cmd: list[str], rdirs: list[Path], tail: int = 10) -> tuple[list[tuple], float]:
+    """Runs one process that writes a summary.json into each of rdirs (a sweep: one per seed). Returns
+    ([(summary, None) or (None, failure) per rdir], seconds); run_one's failures."""
+    for rdir in rdirs:
+        (rdir / "summary.json").unlink(missing_ok=True)  # never read a previous run's summary back
     t0 = time.time()
     proc = subprocess.run(cmd, cwd=ROOT, env=child_env(), capture_output=True, text=True)
     secs = time.time() - t0
-    try:
-        if proc.returncode == 0:
-            return json.loads((rdir / "summary.json").read_text()), None, secs
-    except (OSError, ValueError) as err:
-        proc.stderr += f"\n(tables) no readable summary.json in {rdir}: {err}"
-    lines = (proc.stderr.strip() or proc.stdout.strip()).splitlines()
-    return None, {"returncode": proc.returncode, "stderr_tail": lines[-tail:], "process_s": secs}, secs
+    outcomes = []
+    for rdir in rdirs:
+        stderr = proc.stderr
+        try:
+            if proc.returncode == 0:
+                outcomes.append((json.loads((rdir / "summary.json").read_text()), None))
+                continue
+        except (OSError, ValueError) as err:
+            stderr += f"\n(tables) no readable summary.json in {rdir}: {err}"
+        lines = (stderr.strip() or proc.stdout.strip()).splitlines()
+        outcomes.append((None, {"returncode": proc.returncode, "stderr_tail": lines[-tail:], "process_s": secs}))
+    return outcomes, secs
 
 
 _PROBE = ("import json, jax; from experiments.provenance import device; "

@@ -76,9 +76,9 @@ BUILTIN = (
     AlgoInfo("mairl", "mairl_jax.run.runner", reward="airl", supports=frozenset({PATHWISE, EXPERT_TERM, SWEEP})),
     AlgoInfo("mgail", _BASELINES + "mgail", reward="gail", supports=frozenset({PATHWISE, SWEEP})),
     AlgoInfo("bc", _BASELINES + "bc"),
-    AlgoInfo("gail", _BASELINES + "adversarial_ppo", reward="gail"),
-    AlgoInfo("airl", _BASELINES + "adversarial_ppo", reward="airl"),
-    AlgoInfo("gan_gcl", _BASELINES + "gan_gcl", reward="gan_gcl"),
+    AlgoInfo("gail", _BASELINES + "adversarial_ppo", reward="gail", supports=frozenset({SWEEP})),
+    AlgoInfo("airl", _BASELINES + "adversarial_ppo", reward="airl", supports=frozenset({SWEEP})),
+    AlgoInfo("gan_gcl", _BASELINES + "gan_gcl", reward="gan_gcl", supports=frozenset({SWEEP})),
     AlgoInfo("maxent_irl", _BASELINES + "tabular_runner", has_networks=False),
     AlgoInfo("lp_irl", _BASELINES + "tabular_runner", has_networks=False),
 )

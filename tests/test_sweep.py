@@ -335,6 +335,40 @@ def test_cluster_detection():
     assert sweep.cluster_detected({"JAX_COORDINATOR_ADDRESS": "h:1234"}) is None
 
 
+def test_adversarial_ppo_sweeps_like_single_runs():
+    """GAN-GCL (the adversarial-PPO harness with its own D data) under the sweep's vmap: each seed's initial state
+    is bitwise a single run's, and after one chunk its PPO and D parameters agree with the single run's within
+    float tolerance (as MAIRL's, above). GAIL and AIRL share the harness: their programs exist."""
+    import jax
+
+    from mairl_jax import algos, data
+    from mairl_jax.baselines.dispatch import harness_for
+    from mairl_jax.cli import parse
+    from mairl_jax.run.inputs import expert_demos, make_env
+    from mairl_jax.sweep.program import SeedSweep, seed_keys
+
+    def built(algo):
+        cfg = parse(["--env", "pointmass", "--algo", algo, "--preset", "tiny", "--train.iters-per-chunk", "2"])
+        env = make_env(cfg)
+        demos = expert_demos(cfg, env)
+        return harness_for(cfg, env, demos, data.to_transitions(demos))
+
+    assert all(algos.supports(a, algos.SWEEP) and built(a).program is not None for a in ("gail", "airl"))
+    harness = built("gan_gcl")
+    program = SeedSweep(None, None, SEEDS, jax.devices()[:1], harness=harness)
+    swept, _ = program.step(program.init_state())
+    key_init = seed_keys(range(SEEDS))[0]
+    for k in range(SEEDS):
+        init = harness.init(jax.numpy.asarray(key_init[k]))
+        assert jax.tree.all(jax.tree.map(lambda a, b: np.array_equal(a[k], b), program.init_state(), init))
+        single, _ = harness.chunk(init)
+        mine = program.seed_state(swept, k)
+        for part in ("ppo", "disc_params"):
+            close = jax.tree.map(lambda a, b: np.allclose(a, b, rtol=1e-4, atol=1e-5), getattr(mine, part),
+                                 getattr(single, part))
+            assert jax.tree.all(close), f"seed {k}: {part} differs from the single run's"
+
+
 if __name__ == "__main__":
     role, out_dir = sys.argv[1], Path(sys.argv[2])
     {"sweep": _worker_sweep, "single": _worker_single}[role](out_dir)

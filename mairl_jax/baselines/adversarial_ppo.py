@@ -26,6 +26,7 @@ from envs.base import Env
 from mairl_jax.run import evaluate
 from mairl_jax.nets import normalizer
 from mairl_jax.baselines.dispatch import Harness, bind_data, run_loop, start
+from mairl_jax.run.loop import Program
 from mairl_jax.baselines.ppo import Ppo, PpoState, ppo_config
 from mairl_jax.baselines.gail_discriminator import GailDiscriminator, gail_loss
 from mairl_jax.config import Config, env_family
@@ -174,6 +175,11 @@ class AdversarialPpo:
     def tx(self):
         return optax.adam(self.cfg.disc.lr)
 
+    @property
+    def env(self) -> Env:
+        """The training env (what the sweep's program owner names)."""
+        return self.ppo.env
+
     def init(self, key: jax.Array, expert: Transitions) -> AdvState:
         k_ppo, k_disc, key = jax.random.split(key, 3)
         spec = self.ppo.env.spec
@@ -232,11 +238,13 @@ def adversarial_harness(cfg: Config, env: Env, expert: Transitions, critic, titl
 
         learned = lambda s: np.asarray(critic.learned_reward(s.disc_ema, s.ppo.norm, spec.obs_dim, spec.act_dim),
                                        np.float64)
-    chunk = bind_data(algo.make_chunk(), expert if disc_data is None else disc_data)
+    data = expert if disc_data is None else disc_data
+    unbound = algo.make_chunk()
     return Harness(
-        title=title, init=jax.jit(lambda k: algo.init(k, expert)), chunk=chunk,
+        title=title, init=jax.jit(lambda k: algo.init(k, expert)), chunk=bind_data(unbound, data),
         act_fn=lambda s, det: evaluate.policy_act_fn(policy, s.ppo.policy_params, s.ppo.norm, det),
-        learned_reward=learned, curve_keys=("return_mean", "disc_loss", "ppo_reward", "ppo_entropy"))
+        learned_reward=learned, curve_keys=("return_mean", "disc_loss", "ppo_reward", "ppo_entropy"),
+        program=Program(lambda k, _: algo.init(k, expert), unbound, data, owner=algo))
 
 
 def harness(cfg: Config, env: Env, expert: Transitions) -> Harness:
