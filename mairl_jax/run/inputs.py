@@ -98,11 +98,11 @@ def expert_transitions(cfg: Config, env, demos: Demonstrations) -> data.ExpertTr
 def reference_returns(cfg: Config, env, demos: Demonstrations, key) -> tuple[float, float]:
     """(expert_return, random_return): the env's built-in expert on the policy's evaluator, else from the expert's
     meta file (MuJoCo), else the demonstrations' own returns."""
+    meta = EXPERTS_DIR / f"{cfg.env}_meta.json"
+    if meta.exists() and not hasattr(env, "expert_act_fn"):  # no episodes to run (on an accelerator ~T x 21 ms)
+        m = json.loads(meta.read_text())  # written by experiments/train_expert{,_cpu}.py
+        return float(m["expert_return"]["mean"]), float(m["random_return"]["mean"])
     rand = float(np.mean(evaluate.random_returns(env, key, cfg.train.eval_episodes)))
     if hasattr(env, "expert_act_fn"):
         return float(np.mean(evaluate.episode_returns(env, env.expert_act_fn(), key, cfg.train.eval_episodes))), rand
-    meta = EXPERTS_DIR / f"{cfg.env}_meta.json"
-    if meta.exists():
-        m = json.loads(meta.read_text())  # written by experiments/train_expert{,_cpu}.py
-        return float(m["expert_return"]["mean"]), float(m["random_return"]["mean"])
     return float(np.mean(demos.returns())), rand

@@ -324,9 +324,10 @@ def final_eval_keys(key_eval):
 
 
 def finalize(cfg: Config, env, demos, state, harness: Harness, rows: list, key_eval, returns=None,
-             compile_s: float = 0.0) -> dict:
+             compile_s: float = 0.0, rollout: bool = True) -> dict:
     """Final evaluation (sampled and mean action; `returns` = (sampled [E], mean [E]) when already computed, as
-    the sweep does for all seeds at once), plots and summary.json; returns the summary."""
+    the sweep does for all seeds at once), plots and summary.json; returns the summary. rollout: record
+    rollout.html (brax envs; one more episode: the sweep records its first seed's only)."""
     t, run_dir = cfg.train, Path(cfg.run_dir)
     eval_env = harness.scoring_env(env)
     k_ref, k_sto, k_det = final_eval_keys(key_eval)
@@ -355,7 +356,7 @@ def finalize(cfg: Config, env, demos, state, harness: Harness, rows: list, key_e
     if learned is not None:
         plots.reward_heatmaps(env.reward_map, learned.mean(1).reshape(env.reward_map.shape),
                               run_dir / "reward_heatmaps.png", title=f"{harness.title} seed {cfg.seed}")
-    if hasattr(eval_env, "sys"):  # brax envs: one mean-action episode for brax's html viewer
+    if rollout and hasattr(eval_env, "sys"):  # brax envs: one mean-action episode for brax's html viewer
         from envs.brax_envs import save_html
         summary["rollout_html"] = save_html(str(run_dir / "rollout.html"), eval_env,
                                             harness.episode(eval_env, state, k_det))

@@ -35,7 +35,8 @@ Files, per grid point `DIR/<point>/` (`<point>` is `base` without --grid, else `
     demos.npz            GridWorld: the generated demonstrations (one copy for all seeds)
     seed_<k>/            a single run's files: config.json (with seed k), metrics.jsonl, summary.json
                          (state_digest included), learning_curve.png (+ reward_heatmaps.png on GridWorld),
-                         written by loop.finalize on seed k's slice of the state
+                         written by loop.finalize on seed k's slice of the state; brax envs: rollout.html
+                         in the first seed's only (one mean-action episode each costs T sequential steps)
     sweep.json           mean, std (population, ddof=0), min, max and per-seed values of every numeric summary
                          metric (over the finite values; a non-finite value is listed as null), digests, timing
     learning_curves.png  return_mean over iterations: mean and min-max band over seeds (plots.seed_band)
@@ -234,7 +235,7 @@ def run_point(args: SweepArgs, point: GridPoint) -> dict | None:
     final = [local_rows(r) for r in program.final_returns(state)]  # every seed in one evaluation program
     for k, seed_state in program.seed_states(state):
         loop.finalize(seed_cfgs[k], env, demos, seed_state, harness, sinks[k][0].rows, jax.numpy.asarray(key_eval[k]),
-                      returns=(final[0][k], final[1][k]), compile_s=progress.compile_s)
+                      returns=(final[0][k], final[1][k]), compile_s=progress.compile_s, rollout=k == local[0])
     if multi:
         from jax.experimental import multihost_utils
 
