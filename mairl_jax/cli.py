@@ -77,8 +77,10 @@ class RunDirGuard:
 
     `wrote_checkpoint()`: a new committed step under some checkpoints/ (the run has state worth keeping).
     `rollback()`: removes the files and directories that did not exist before (the compilation cache aside)
-    and writes back every config.json that existed (as it was), so that a run that failed or was interrupted
-    before its first checkpoint leaves nothing behind and an extend that did not get anywhere is undone.
+    and writes back every config.json and extend record (rundir.EXTENDING) that existed (as it was), so that a
+    run that failed or was interrupted before its first checkpoint leaves nothing behind and an extend that did
+    not get anywhere is undone (a run that settled an earlier killed extend gets its record back with the
+    config.json it belongs to).
     """
 
     _STEP = re.compile(r"step_\d+$")
@@ -94,10 +96,13 @@ class RunDirGuard:
         self.configs = self._configs()
 
     def _configs(self) -> dict[Path, bytes]:
-        """{relative path: bytes} of every config.json under the root (what an extend rewrites)."""
+        """{relative path: bytes} of every config.json and extend record under the root (what an extend and
+        rundir.settle_extension rewrite or remove)."""
+        from mairl_jax.store.rundir import EXTENDING
+
         out = {}
         for rel, size in self.before.items():
-            if rel.name == "config.json" and size >= 0:
+            if rel.name in ("config.json", EXTENDING) and size >= 0:
                 try:
                     out[rel] = (self.root / rel).read_bytes()
                 except OSError:
@@ -141,7 +146,7 @@ class RunDirGuard:
         return any(p.name == "metrics.jsonl" and size > max(self.before.get(p, 0), 0) for p, size in after.items())
 
     def restore_configs(self) -> None:
-        """Writes back each config.json that the run changed (atomically)."""
+        """Writes back each config.json and extend record that the run changed or removed (atomically)."""
         from mairl_jax.store.fsio import atomic_write_text
 
         for rel, content in self.configs.items():

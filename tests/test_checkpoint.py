@@ -488,3 +488,70 @@ def test_zero_size_leaves_round_trip(tmp_path):
     step, restored = store.restore_latest({"empty": jnp.zeros((4, 0)), "x": jnp.zeros(3)})
     assert step == 1 and restored["empty"].shape == (4, 0)
     assert state_digest(restored) == state_digest(state)
+
+
+def _record(iterations: int) -> dict:
+    return {"env": "gridworld", "train": {"iterations": iterations, "iters_per_chunk": 5}}
+
+
+def _prepare(run_dir: Path, iterations: int):
+    from mairl_jax.store.rundir import EXTENDABLE, prepare_dir
+
+    return prepare_dir(run_dir, _record(iterations), False, extendable=EXTENDABLE)
+
+
+def test_an_extend_killed_before_its_first_checkpoint_is_undone_at_the_next_start(tmp_path, capsys):
+    """The on-disk state a SIGKILL right after an extend's config.json rewrite leaves (tests/test_run_extend.py
+    kills a real process there): the original command is accepted again, config.json put back."""
+    from mairl_jax.store.rundir import EXTENDING, release
+
+    rows = lambda: [json.loads(line)["iteration"] for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    _prepare(tmp_path, 10)
+    original = (tmp_path / "config.json").read_bytes()
+    (tmp_path / "checkpoints" / "step_10").mkdir(parents=True)
+    _prepare(tmp_path, 20)  # extend: config.json says 20 -- "killed" here, before any checkpoint past 10
+    assert json.loads((tmp_path / "config.json").read_text())["train"]["iterations"] == 20
+    assert json.loads((tmp_path / EXTENDING).read_text()) == {"iterations": 10, "config": _record(10)}
+    # a row the extension wrote before its first checkpoint (checkpoint_every > 1): dropped with the extend
+    (tmp_path / "metrics.jsonl").write_text('{"iteration": 10}\n{"iteration": 15}\n')
+    _prepare(tmp_path, 10)  # the original command: accepted, the run as it was before the extend
+    assert (tmp_path / "config.json").read_bytes() == original and not (tmp_path / EXTENDING).exists()
+    assert rows() == [10]
+    _prepare(tmp_path, 20)  # and the extended one still extends
+    assert "train.iterations 10 -> 20" in capsys.readouterr().out
+    # once the extension saved a checkpoint past 10 it stands: the original command is another config again
+    (tmp_path / "checkpoints" / "step_15").mkdir()
+    with pytest.raises(ConfigMismatchError, match="train.iterations: 20 -> 10"):
+        _prepare(tmp_path, 10)
+    assert not (tmp_path / EXTENDING).exists()
+    _prepare(tmp_path, 20)
+    release(tmp_path)
+
+
+def test_an_unreadable_extend_record_is_dropped_and_config_json_stands(tmp_path):
+    from mairl_jax.store.rundir import EXTENDING, release
+
+    _prepare(tmp_path, 20)
+    (tmp_path / EXTENDING).write_text("{torn")
+    with pytest.raises(ConfigMismatchError, match="train.iterations: 20 -> 10"):
+        _prepare(tmp_path, 10)
+    assert not (tmp_path / EXTENDING).exists()
+    release(tmp_path)
+
+
+def test_a_failed_run_that_settled_a_killed_extend_puts_its_record_back(tmp_path):
+    """cli.RunDirGuard's rollback restores the extend record with the config.json it belongs to (else a run that
+    settled the record and then failed would leave the raised count without its record)."""
+    from mairl_jax.cli import RunDirGuard
+    from mairl_jax.store.rundir import EXTENDING, release
+
+    _prepare(tmp_path, 10)
+    _prepare(tmp_path, 20)  # "killed" here
+    before = {name: (tmp_path / name).read_bytes() for name in ("config.json", EXTENDING)}
+    guard = RunDirGuard(tmp_path)
+    _prepare(tmp_path, 10)  # settles the record ...
+    assert not (tmp_path / EXTENDING).exists()
+    guard.rollback()  # ... and fails before its first checkpoint
+    assert {name: (tmp_path / name).read_bytes() for name in before} == before
+    _prepare(tmp_path, 10)
+    release(tmp_path)

@@ -69,3 +69,35 @@ def test_extend_and_rerun_a_finished_run(tmp_path, capsys, monkeypatch):
     assert code == 2 and "made with another config" in err and "train.iterations: 20 -> 10" in err
     code, _, err = _run(capsys, run, 30, "--train.eval-episodes", "21")
     assert code == 2 and "train.eval_episodes: 20 -> 21" in err
+
+
+
+def test_an_extend_killed_by_sigkill_before_its_first_checkpoint_leaves_the_original_command_working(
+        tmp_path, capsys):
+    """A real SIGKILL right after the extend rewrote config.json (rundir.FAULT_KILL_ENV, in a subprocess that
+    dies before it builds anything): the original command finds its finished run again, config.json put back.
+
+    The finished run is its config.json and summary.json (all that tells a rerun it is finished): training it
+    would cost more than the rest of the test (test_extend_and_rerun_a_finished_run trains real ones)."""
+    import subprocess
+
+    from conftest import ROOT, cli_command, cli_env
+    from mairl_jax.store.rundir import EXTENDING, FAULT_KILL_ENV, run_record, write_config
+
+    run = tmp_path / "run"
+    run.mkdir()
+    write_config(run, run_record(cli.parse([*BASE, "--run-dir", str(run), "--train.iterations", "10"])))
+    (run / "summary.json").write_text(json.dumps({"iterations": 10}))
+    config = (run / "config.json").read_bytes()
+    extend = cli_command(*BASE, "--run-dir", str(run), "--train.iterations", "20")
+    killed = subprocess.run(extend, cwd=ROOT, env={**cli_env(), FAULT_KILL_ENV: "1"}, capture_output=True,
+                            text=True, timeout=120)
+    assert killed.returncode == -9, killed.stderr  # SIGKILL: no handler, no rollback ran
+    assert "extending the run" in killed.stdout
+    assert json.loads((run / "config.json").read_text())["train"]["iterations"] == 20  # what the kill left
+
+    code, out, err = _run(capsys, run, 10)  # the original command: nothing of the extension was saved
+    assert code == 0 and err == "" and "already finished (10 iterations" in out, err
+    assert (run / "config.json").read_bytes() == config and not (run / EXTENDING).exists()
+    code, out, err = _run(capsys, run, 10, "--train.eval-episodes", "21")  # a changed rerun: the diff from 10
+    assert code == 2 and "train.eval_episodes: 20 -> 21" in err and "iterations" not in err

@@ -6,6 +6,10 @@
                               checkpoint; `finished_summary` tells a rerun of a finished run that it has nothing to do.
                               Where the run dir is (run_dir, spelled `DIR/`, `DIR/./x` or moved) is not part of
                               what is compared (NOT_COMPARED): a run dir is its identity, not its spelling
+    <run_dir>/.extending.json an extend in progress (`settle_extension`): the config.json and iteration count from
+                              before it, written (atomically) before config.json takes the raised count; while no
+                              checkpoint past that count exists, the next start puts the old config.json back, so
+                              an extend killed (even by SIGKILL) before it saved anything leaves the run as it was
     <run_dir>/.lock           flock'ed by the process that runs in it (`lock`), for the whole run; the OS releases it
                               when the process ends, kill -9 included; a second process is refused (RunDirBusyError)
     <run_dir>/checkpoints/    checkpoint.CheckpointStore
@@ -13,6 +17,7 @@
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import errno
 import fcntl
@@ -20,6 +25,7 @@ import json
 import os
 import re
 import shutil
+import signal
 from pathlib import Path
 from typing import Any, Optional
 
@@ -27,12 +33,16 @@ from mairl_jax.config import RETIRED, Config, flatten, to_dict
 from mairl_jax.store.fsio import atomic_write_text, one_line
 
 _CONFIG = "config.json"
+EXTENDING = ".extending.json"  # an extend's undo record (`settle_extension`); cli.RunDirGuard restores it too
 _MISSING = object()
 EXTENDABLE = ("train.iterations",)  # config keys a rerun may raise: the run goes on from its last checkpoint
 NOT_COMPARED = ("run_dir", "config.run_dir")  # where a run is (a single run's, a sweep point's record) is not what
 _LOCK = ".lock"
 _STEP = re.compile(r"^step_\d+$")
 _HELD: dict[str, int] = {}  # resolved run dir -> the fd of its flock'ed .lock (this process)
+# Testing aid (tests/test_run_extend.py): SIGKILL this process right after an extend rewrote config.json, the
+# moment at which an extend's kill once left the raised count behind. An environment variable: in no config.
+FAULT_KILL_ENV = "MAIRL_FAULT_KILL_AFTER_EXTEND"
 
 
 class ConfigMismatchError(ValueError):
@@ -85,13 +95,18 @@ def release(run_dir: str | os.PathLike | None = None) -> None:
             os.close(fd)  # closing the only descriptor drops the flock
 
 
-def has_checkpoint(run_dir: str | os.PathLike) -> bool:
-    """run_dir/checkpoints holds a committed step (contents not verified)."""
+def checkpoint_steps(run_dir: str | os.PathLike) -> list[int]:
+    """The committed steps (iterations) under run_dir/checkpoints, ascending (contents not verified)."""
     ckpt = Path(run_dir) / "checkpoints"
     try:
-        return any(_STEP.match(p.name) and p.is_dir() for p in ckpt.iterdir())
+        return sorted(int(p.name[5:]) for p in ckpt.iterdir() if _STEP.match(p.name) and p.is_dir())
     except OSError:
-        return False
+        return []
+
+
+def has_checkpoint(run_dir: str | os.PathLike) -> bool:
+    """run_dir/checkpoints holds a committed step (contents not verified)."""
+    return bool(checkpoint_steps(run_dir))
 
 
 def write_config(run_dir: str | os.PathLike, config: dict) -> None:
@@ -167,21 +182,84 @@ def prepare_dir(run_dir, record: dict, force_new: bool, outputs=("metrics.jsonl"
                 write: bool = True, extendable: tuple[str, ...] = (), missing_as: Optional[dict] = None) -> Path:
     """Creates run_dir and locks it (`lock`, when `write`: the process that writes it); refuses a changed `record`
     (config.json) unless force_new, which clears the old run, or the change only raises `extendable` keys (then
-    the run is extended: config.json takes the new values). missing_as: see check_config."""
+    the run is extended: config.json takes the new values, after EXTENDING recorded the old ones; an earlier
+    extend's record is settled first, `settle_extension`). missing_as: see check_config."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     if write:
         lock(run_dir)
     if force_new:
         shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)
-        for name in (_CONFIG, *outputs):
+        for name in (_CONFIG, EXTENDING, *outputs):
             (run_dir / name).unlink(missing_ok=True)
+    if write:  # an earlier extend killed before it saved anything: config.json as it was before it
+        settle_extension(run_dir)
     raised = check_config(run_dir, record, extendable, missing_as)
     if raised:
         print(extending_message(run_dir, raised), flush=True)
     if write:
+        if "train.iterations" in raised:
+            begin_extension(run_dir, raised["train.iterations"][0])
         write_config(run_dir, record)
+        if raised and os.environ.get(FAULT_KILL_ENV):
+            os.kill(os.getpid(), signal.SIGKILL)
     return run_dir
+
+
+def begin_extension(run_dir: Path, iterations: int) -> None:
+    """Writes run_dir/EXTENDING (atomically, before config.json is rewritten): config.json as it is now and its
+    train.iterations (the count the run had before the extend), for `settle_extension`."""
+    saved = json.loads((run_dir / _CONFIG).read_text(encoding="utf-8"))  # check_config has just parsed it
+    atomic_write_text(run_dir / EXTENDING, json.dumps({"iterations": iterations, "config": saved}, sort_keys=True,
+                                                      indent=2) + "\n")
+
+
+def settle_extension(run_dir: str | os.PathLike) -> None:
+    """Ends the extend recorded in run_dir/EXTENDING (none: nothing to do; the caller holds the run dir's lock).
+
+    A checkpoint past the recorded count: the extend got somewhere and its config.json stands. None: nothing of
+    it was saved (it was killed before its first checkpoint), so config.json is put back as it was and the
+    metrics.jsonl rows past the count (written before a checkpoint) are dropped, as a resume would drop them;
+    then the original command and the extended one are both accepted. The record goes last, so a kill in
+    between leaves it to the next start. An unreadable record is dropped (config.json then stands, as it
+    did before records existed)."""
+    run_dir = Path(run_dir)
+    path = run_dir / EXTENDING
+    try:
+        pending = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return
+    except (OSError, ValueError):
+        pending = None
+    valid = (isinstance(pending, dict) and type(pending.get("iterations")) is int
+             and isinstance(pending.get("config"), dict))
+    if valid and not any(step > pending["iterations"] for step in checkpoint_steps(run_dir)):
+        write_config(run_dir, pending["config"])
+        _drop_rows_after(run_dir / "metrics.jsonl", pending["iterations"])
+    path.unlink(missing_ok=True)
+
+
+def _drop_rows_after(path: Path, iteration: int) -> None:
+    """Rewrites the JSONL file `path` (atomically) without its rows past `iteration`, if it has any."""
+    from mairl_jax.run.logging import read_jsonl
+
+    rows = read_jsonl(path)
+    kept = [r for r in rows if not (isinstance(r, dict) and r.get("iteration", 0) > iteration)]
+    if len(kept) < len(rows):
+        atomic_write_text(path, "".join(json.dumps(r) + "\n" for r in kept))
+
+
+@contextlib.contextmanager
+def locked(run_dir: Path):
+    """Holds run_dir's lock for the block (`lock`; RunDirBusyError if another process has it); released after
+    it only if this call took it (a lock this process held already stays held)."""
+    held = os.path.realpath(run_dir) in _HELD
+    lock(run_dir)
+    try:
+        yield
+    finally:
+        if not held:
+            release(run_dir)
 
 
 def extending_message(run_dir: Path, raised: dict[str, tuple]) -> str:
@@ -209,6 +287,9 @@ def finished_summary(cfg: Config) -> Optional[dict]:
     run_dir = Path(cfg.run_dir)
     if cfg.force_new or not (run_dir / "summary.json").is_file():
         return None
+    if (run_dir / EXTENDING).is_file():  # an extend was killed: settle it first (the original command is done)
+        with locked(run_dir):
+            settle_extension(run_dir)
     try:
         check_config(run_dir, run_record(cfg), missing_as=config_defaults())
         summary = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
