@@ -240,13 +240,22 @@ def settle_extension(run_dir: str | os.PathLike) -> None:
 
 
 def _drop_rows_after(path: Path, iteration: int) -> None:
-    """Rewrites the JSONL file `path` (atomically) without its rows past `iteration`, if it has any."""
-    from mairl_jax.run.logging import read_jsonl
-
-    rows = read_jsonl(path)
-    kept = [r for r in rows if not (isinstance(r, dict) and r.get("iteration", 0) > iteration)]
-    if len(kept) < len(rows):
-        atomic_write_text(path, "".join(json.dumps(r) + "\n" for r in kept))
+    """Rewrites the JSONL file `path` (atomically) without its rows past `iteration`, if it has any (and
+    without a torn last line, as run.logging.read_jsonl reads it; that layer is above this one)."""
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except FileNotFoundError:
+        return
+    kept = []
+    for line in lines:
+        try:
+            row = json.loads(line)
+        except ValueError:  # torn by a kill: the end of what was written
+            break
+        if not (isinstance(row, dict) and isinstance(row.get("iteration"), int) and row["iteration"] > iteration):
+            kept.append(line)
+    if len(kept) < len(lines):
+        atomic_write_text(path, "".join(line + "\n" for line in kept))
 
 
 @contextlib.contextmanager
