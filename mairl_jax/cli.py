@@ -4,7 +4,8 @@ The only module that reads argv. `--preset` and `--env` pick the defaults (paper
 field can be overridden (`--train.iterations 100`). `--help` documents every field; `--list-envs` prints the
 registered env names. Every value is checked (`validate.check_config`), and the input files it names are read
 (`validate.check_inputs`), and sizes that cannot fit the device are refused (`memory.check`), BEFORE anything is
-written or compiled; a failed run that wrote no checkpoint leaves the run directory as it found it (files it
+written or compiled (and, with XLA's temporaries, once the training chunk is compiled, before it first runs:
+`memory.check_compiled`); a failed run that wrote no checkpoint leaves the run directory as it found it (files it
 created are removed again, a config.json it rewrote is put back), so fixing the flag and rerunning just works.
 One process at a time per run directory (rundir.lock).
 Rerunning a finished run says so in one line (exit 0); rerunning it with a raised `--train.iterations` extends it

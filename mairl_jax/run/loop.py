@@ -32,7 +32,7 @@ import numpy as np
 from mairl_jax.store.checkpoint import CheckpointStore
 from mairl_jax.store.digest import state_digest
 from mairl_jax import data
-from mairl_jax.run import evaluate, plots
+from mairl_jax.run import evaluate, memory, plots
 from mairl_jax.config import Config
 from mairl_jax.run.inputs import reference_returns
 from mairl_jax.run.logging import JsonlSink, Progress
@@ -100,12 +100,14 @@ class Harness:
 
     def compiled_chunk(self, state) -> tuple[Callable, float]:
         """(state -> chunk(state), compile seconds): the program's chunk compiled ahead of time for `state`, so
-        compile time is measured apart from training; harnesses without a jitted program give (chunk, 0.0)."""
+        compile time is measured apart from training; harnesses without a jitted program give (chunk, 0.0).
+        memory.DoesNotFit (one line) if the compiled chunk cannot fit the device: refused before it runs."""
         fn = getattr(self.program, "chunk", None)
         if not hasattr(fn, "lower"):
             return self.chunk, 0.0
         t0 = time.time()
         compiled = fn.lower(state, self.program.data).compile()
+        memory.check_compiled(compiled)  # XLA's temporaries included: what memory.check could not know
         data = self.program.data
         return (lambda s: compiled(s, data)), time.time() - t0
 

@@ -16,17 +16,24 @@ device, from the config and the env's spec alone (float32, 4 bytes a number):
 and refuses a config whose bound exceeds the memory of the device (`memory_stats()['bytes_limit']` where the
 backend reports it, else the host's RAM) with ONE line naming the flag of the largest part and the bytes. The
 bound is deliberately low (XLA's temporaries, the networks' gradients and the optimiser state come on top), so
-a config that passes may still fail at run time, but one that is refused could never have run.
+a config that passes may still be refused by `check_compiled` below (or fail at run time), but one that is
+refused could never have run.
 
 The env is not built when its sizes cannot matter: the bound is first taken with 1-dimensional observations
 and actions (refused already if that does not fit) and with a generous `MAX_DIM` (passes without the env if
 that fits); only in between is the env built for its true spec.
+
+`check_compiled(compiled)` is the second check, once the training chunk is compiled (ahead of time, before it
+first runs: loop.Harness.compiled_chunk, sweep.program.SeedSweep.compiled_step): XLA's own account of the
+program (`compiled.memory_analysis()`: arguments + outputs - donated + temporaries), so XLA's temporaries,
+the gradients and the optimiser state are counted too. Refused in one line (DoesNotFit, a ValueError: exit 2,
+and the CLI puts the run dir back as it was); skipped where the backend gives no analysis.
 """
 from __future__ import annotations
 
 import dataclasses
 import os
-from typing import Callable, Optional
+from typing import Any, Callable, Optional
 
 from mairl_jax.config import Config
 
@@ -137,3 +144,65 @@ def check(cfg: Config, available: Optional[tuple[int, str]] = None,
     message = refusal(cfg, dims(cfg), available, what, seeds)
     if message is not None:
         raise ValueError(message)
+
+
+class DoesNotFit(ValueError):
+    """A compiled program needs more memory than the device has (one line: bytes needed and available)."""
+
+
+# What sizes the training chunk's arguments and temporaries (named in check_compiled's refusal): the compiled
+# program does not say which flag made it big.
+CHUNK_FLAGS = "--train.num-envs, --train.horizon, --train.buffer-size or --train.iters-per-chunk"
+
+
+def compiled_bytes(compiled: Any) -> Optional[dict[str, int]]:
+    """{arguments, outputs, temporaries, aliased, total} bytes [B] one device holds while `compiled` (a
+    jax.stages.Compiled) runs, from compiled.memory_analysis(); None where the backend reports none.
+
+    total = arguments + outputs - aliased + temporaries: an output that aliases a donated argument
+    (donate_argnums, the sweep's state) reuses that argument's buffer, so it is counted once."""
+    try:
+        stats = compiled.memory_analysis()
+    except Exception:  # a backend without the analysis (NotImplementedError, XlaRuntimeError, ...)
+        return None
+    if isinstance(stats, (list, tuple)):  # one entry per device program: the largest decides
+        sizes = [s for s in (_sizes(x) for x in stats) if s is not None]
+        return max(sizes, key=lambda d: d["total"]) if sizes else None
+    return _sizes(stats)
+
+
+def _sizes(stats: Any) -> Optional[dict[str, int]]:
+    """compiled_bytes of one CompiledMemoryStats (None: no stats, or not the fields it should have)."""
+    if stats is None:
+        return None
+    try:
+        out = {name: int(getattr(stats, f"{field}_size_in_bytes")) for name, field in
+               (("arguments", "argument"), ("outputs", "output"), ("temporaries", "temp"), ("aliased", "alias"))}
+    except (AttributeError, TypeError, ValueError):
+        return None
+    out["total"] = out["arguments"] + out["outputs"] - out["aliased"] + out["temporaries"]
+    return out
+
+
+def compiled_refusal(sizes: Optional[dict[str, int]], available: int, what: str,
+                     program: str = "the training chunk", flags: str = CHUNK_FLAGS) -> Optional[str]:
+    """The one-line refusal if sizes["total"] (compiled_bytes) exceeds `available` bytes, else None (also for
+    sizes None: nothing to check)."""
+    if sizes is None or sizes["total"] <= available:
+        return None
+    return (f"{program} needs {show(sizes['total'])} once compiled (arguments {show(sizes['arguments'])}, outputs "
+            f"{show(sizes['outputs'])}, XLA temporaries {show(sizes['temporaries'])}) but the device has "
+            f"{show(available)} ({what}); lower {flags}")
+
+
+def check_compiled(compiled: Any, available: Optional[tuple[int, str]] = None,
+                   program: str = "the training chunk", flags: str = CHUNK_FLAGS) -> None:
+    """Raises DoesNotFit (one line) if the compiled program cannot fit the device (device_bytes, or `available`
+    = (bytes, what)); nothing to check where the backend gives no memory analysis. Call it after compile and
+    before the first call: nothing has run yet."""
+    sizes = compiled_bytes(compiled)
+    if sizes is None:
+        return
+    message = compiled_refusal(sizes, *(available or device_bytes()), program=program, flags=flags)
+    if message is not None:
+        raise DoesNotFit(message)

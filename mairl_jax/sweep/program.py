@@ -115,8 +115,11 @@ class SeedSweep:
         """(state -> one chunk of every seed, compile seconds): the chunk compiled ahead of time."""
         import time
 
+        from mairl_jax.run import memory
+
         t0 = time.time()
         compiled = self.chunk.lower(state, self.expert).compile()
+        memory.check_compiled(compiled)  # XLA's temporaries included: refused (one line) before it first runs
         return (lambda s: compiled(s, self.expert)), time.time() - t0
 
     def init_state(self):
