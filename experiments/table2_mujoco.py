@@ -97,6 +97,8 @@ class Row:
     """CLI flags of the row, after the preset."""
     name: str = ""
     """Stem of the run directories (default: the algo): RUNS/ENV/NAME-RI-sSEED."""
+    interacts: bool = True
+    """The method collects env steps (False: BC, whose iterations are gradient steps: --iterations leaves them)."""
 
     @property
     def stem(self) -> str:
@@ -104,8 +106,8 @@ class Row:
 
 
 ROWS = (
-    Row("bc", "bc", "s"), Row("gail", "gail", "s"), Row("gan_gcl", "gan_gcl", "s"), Row("airl_s", "airl", "s"),
-    Row("airl_sa", "airl", "s,a"), Row("mgail", "mgail", "s"),
+    Row("bc", "bc", "s", interacts=False), Row("gail", "gail", "s"), Row("gan_gcl", "gan_gcl", "s"),
+    Row("airl_s", "airl", "s"), Row("airl_sa", "airl", "s,a"), Row("mgail", "mgail", "s"),
     Row("mairl_s", "mairl", "s", PAPER_GENERATOR), Row("mairl_sa", "mairl", "s,a", PAPER_GENERATOR),
     Row("mairl_ours", "mairl", "s,a", (), "mairl_ours"),
     Row("mairl_control", "mairl", "s,a", ("--disc.lr", "0"), "mairl_control"),
@@ -126,7 +128,7 @@ def command(env: str, row: Row, seed, rdir, preset: str, iterations=None, max_mi
     seed_flag = ["--seed", str(seed)] if seeds is None else []
     cmd = [sys.executable, *head, "--env", env, "--algo", row.algo, "--reward-input", row.reward_input, *seed_flag,
            "--run-dir", str(rdir), "--force-new", "--preset", preset, *row.flags]
-    if iterations is not None:
+    if iterations is not None and row.interacts:
         cmd += ["--train.iterations", str(iterations)]
     if max_minutes is not None:
         cmd += ["--train.max-minutes", str(max_minutes)]
@@ -683,7 +685,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--quick", action="store_true", help="smoke run: --preset tiny")
     p.add_argument("--preset", choices=("cpu", "gpu", "paper", "ours", "tiny"), default=None,
                    help="every run's --preset (default: tiny with --quick, else the CLI's choice on this machine)")
-    p.add_argument("--iterations", type=int, default=None, help="--train.iterations N for every run")
+    p.add_argument("--iterations", type=int, default=None, help="--train.iterations N for every run that collects "
+                   "env steps (BC keeps its preset's gradient steps)")
     p.add_argument("--max-minutes", type=float, default=None,
                    help="--train.max-minutes M for every run: the equal wall-clock budget")
     p.add_argument("--parallel", type=int, default=1, help="CLI processes at a time (default 1)")
