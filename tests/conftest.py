@@ -70,3 +70,16 @@ def pytest_runtest_protocol(item, nextitem):
     yield
     with open(path, "a") as f:
         f.write(f"{cpu() - c0:.1f} {time.time() - t0:.1f} {item.nodeid}\n")
+
+
+# The suite's costliest files, costliest first (CPU s per file on the 2-core CI machine: MAIRL_TEST_TIMES). Run
+# first, so that under `-n 2 --dist loadfile` the cheap files fill the end and neither worker finishes long after
+# the other. Only the order changes; a file missing here runs after these in its usual place.
+HEAVY_FIRST = ("test_reliability.py", "test_continuous_learning.py", "test_sweep.py", "test_baselines.py",
+               "test_run.py", "test_reward_load.py", "test_ur5.py", "test_pathwise.py", "test_accelerator.py",
+               "test_native_mujoco.py", "test_brax_envs.py")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: within a file, the usual order

@@ -8,6 +8,21 @@ import time
 from pathlib import Path
 
 
+def _summary_writer_class():
+    """tensorboardX.SummaryWriter, imported without its optional cloud writers: where google-cloud-storage is
+    installed (a dependency of the import extra's libraries) tensorboardX imports it for gs:// log dirs, which
+    costs about a second per process; run dirs are local paths."""
+    if "tensorboardX" not in sys.modules:
+        hidden = [m for m in ("google.cloud.storage", "boto3") if m not in sys.modules]
+        sys.modules.update(dict.fromkeys(hidden))  # None: `import m` raises ImportError, tensorboardX skips it
+        try:
+            import tensorboardX
+        finally:
+            for m in hidden:
+                sys.modules.pop(m, None)
+    return sys.modules["tensorboardX"].SummaryWriter
+
+
 class JsonlSink:
     """Append-only metrics.jsonl; on resume, rows past the restored iteration are dropped. With tensorboard_dir,
     every numeric entry of a row is also written as a TensorBoard scalar at step = the row's iteration."""
@@ -16,7 +31,7 @@ class JsonlSink:
         self.path = path
         self.tb = None
         if tensorboard_dir is not None:
-            from tensorboardX import SummaryWriter  # a resumed run purges the events past its restored step
+            SummaryWriter = _summary_writer_class()  # a resumed run purges the events past its restored step
             self.tb = SummaryWriter(str(tensorboard_dir), purge_step=(keep_until_iteration or 0) + 1,
                                     flush_secs=10)
         rows = read_jsonl(path)
