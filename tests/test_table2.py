@@ -79,7 +79,9 @@ def test_dry_run_prints_every_command(capsys, tmp_path):
     assert len(seen) == len(cmds)  # every (env, row, seed) its own run dir
     for c in cmds:
         assert c[1:3] == ["-m", "mairl_jax.cli"] and "--force-new" in c and _flag(c, "--preset") == "tiny"
-        assert _flag(c, "--train.iterations") == "6" and _flag(c, "--train.max-minutes") == "2.5"
+        bc = _flag(c, "--algo") == "bc"  # BC's iterations are gradient steps: --iterations leaves them
+        assert ("--train.iterations" in c) != bc and _flag(c, "--train.max-minutes") == "2.5"
+        assert bc or _flag(c, "--train.iterations") == "6"
         assert c[-4:] == ["--demos", "/tmp/d.npz", "--train.eval-episodes", "2"]
     rows = [(_flag(c, "--algo"), _flag(c, "--reward-input"), c[c.index("--run-dir") + 1]) for c in cmds]
     assert ("mairl", "s,a", str(tmp_path / "ant" / "mairl_control-sa-s2")) in rows
@@ -194,15 +196,16 @@ def _fake_run(rdir, cfg, scale, steps=(800, 1600, 2400)):
 
 def test_reuse_assembles_the_table_from_runs_made_elsewhere(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(t2, "probe_device", lambda: {"backend": "cpu", "device": "cpu: test"})
-    monkeypatch.setattr(t2, "run_one", lambda *a, **k: pytest.fail("--reuse reran a finished run"))
+    monkeypatch.setattr(t2, "run_many", lambda *a, **k: pytest.fail("--reuse reran a finished run"))
     runs, out = tmp_path / "runs", tmp_path / "out" / "table2.json"
     argv = ["--envs", "halfcheetah", "--seeds", "2", "--only", "bc,gail,airl_sa,mairl_sa,mairl_ours,mairl_control",
             "--preset", "gpu", "--reuse", "--runs-dir", str(runs), "--out", str(out)]
     args = t2.parse_args(argv)
     scale = {"bc": 0.8, "gail": 0.6, "airl_sa": 0.85, "mairl_sa": 0.95, "mairl_ours": 1.0, "mairl_control": 0.5}
-    for env, row, seed, rdir, _ in t2.plan(args):
-        cfg = t2.effective_config(env, row, args, seed, str(rdir))
-        _fake_run(rdir, cfg, scale[row.key] - 0.05 * seed)
+    for env, row, seeds, rdirs, _ in t2.plan(args):
+        for seed, rdir in zip(seeds, rdirs):
+            cfg = t2.effective_config(env, row, args, seed, str(rdir))
+            _fake_run(rdir, cfg, scale[row.key] - 0.05 * seed)
     stale = t2.run_dir(runs, "halfcheetah", "gail", "s", 1)  # another config: not reused, so it would be rerun
     assert t2.reusable("halfcheetah", t2.BY_KEY["gail"], 1, stale, args)
     assert not t2.reusable("halfcheetah", t2.BY_KEY["gail"], 1, stale, t2.parse_args([*argv, "--iterations", "7"]))
@@ -245,10 +248,12 @@ def test_reuse_assembles_the_table_from_runs_made_elsewhere(tmp_path, monkeypatc
 
 # ------------------------------------------------------------------------------------------ one real quick run
 def test_quick_bc_run(tmp_path):
-    """--quick (tiny preset) BC on halfcheetah, 1 seed, shortened to 100 iterations (one chunk)."""
+    """--quick (tiny preset) BC on halfcheetah, 1 seed, shortened to 100 gradient steps (one chunk; --iterations
+    would leave BC's own count)."""
     out = tmp_path / "out" / "table2.json"
-    code = t2.main(["--quick", "--envs", "halfcheetah", "--only", "bc", "--seeds", "1", "--iterations", "100",
-                    "--runs-dir", str(tmp_path / "runs"), "--out", str(out), "--", "--train.iters-per-chunk", "100"])
+    code = t2.main(["--quick", "--envs", "halfcheetah", "--only", "bc", "--seeds", "1", "--runs-dir",
+                    str(tmp_path / "runs"), "--out", str(out), "--", "--train.iterations", "100",
+                    "--train.iters-per-chunk", "100"])
     assert code == 0, out
     doc = json.loads(out.read_text())
     bc = [r for r in doc["records"] if r["key"] == "bc"][0]
@@ -257,6 +262,37 @@ def test_quick_bc_run(tmp_path):
     prov = json.loads((t2.run_dir(tmp_path / "runs", "halfcheetah", "bc", "s", 0) / t2.PROVENANCE).read_text())
     assert prov["device"] == bc["device"] and "--preset tiny" in prov["command"]
     assert "QUICK" in out.with_suffix(".md").read_text()  # no wall-clock assert (tests/test_no_timing.py)
+
+
+def test_sweep_rows_run_as_one_program_of_all_seeds(tmp_path, monkeypatch):
+    """--sweep: a sweepable row is one `mairl_jax.sweep` job for all its seeds (seed S in NAME-RI/base/seed_S),
+    BC stays one CLI run per seed and keeps its gradient steps under --iterations; --reuse reads the seed dirs."""
+    argv = ["--envs", "ant", "--only", "bc,airl_sa,mairl_sa", "--seeds", "3", "--preset", "gpu", "--sweep",
+            "--iterations", "40", "--runs-dir", str(tmp_path)]
+    args = t2.parse_args(argv)
+    jobs = {(j[1].key, tuple(j[2])): j for j in t2.plan(args)}
+    assert set(jobs) == {("bc", (0,)), ("bc", (1,)), ("bc", (2,)), ("airl_sa", (0, 1, 2)), ("mairl_sa", (0, 1, 2))}
+    _, _, seeds, rdirs, cmd = jobs[("mairl_sa", (0, 1, 2))]
+    assert cmd[1:5] == ["-m", "mairl_jax.sweep", "--seeds", "3"] and "--seed" not in cmd
+    assert _flag(cmd, "--run-dir") == str(tmp_path / "ant" / "mairl-sa") and _flag(cmd, "--train.iterations") == "40"
+    assert rdirs == [tmp_path / "ant" / "mairl-sa" / "base" / f"seed_{s}" for s in seeds]
+    bc_cmd = jobs[("bc", (1,))][-1]
+    assert bc_cmd[1:3] == ["-m", "mairl_jax.cli"] and "--train.iterations" not in bc_cmd
+    # the sweep's seed config equals the CLI's for that seed: what --reuse compares
+    from mairl_jax.sweep import command as sweep
+
+    sweep_args = sweep.parse_args(cmd[3:])
+    point = sweep.point_config(sweep_args, sweep.GridPoint())
+    cli = t2.effective_config("ant", t2.BY_KEY["mairl_sa"], args, 2, str(rdirs[2]))
+    assert dataclasses.replace(point, seed=2, run_dir=str(rdirs[2])) == cli
+    monkeypatch.setattr(t2, "run_many", lambda *a, **k: pytest.fail("--reuse reran a finished run"))
+    for env, row, seeds, rdirs, _ in t2.plan(args):
+        for seed, rdir in zip(seeds, rdirs):
+            _fake_run(rdir, t2.effective_config(env, row, args, seed, str(rdir)), 0.5)
+    args.reuse = True
+    results = t2.run_all(args)
+    assert sorted(results) == sorted(("ant", k, s) for k in ("bc", "airl_sa", "mairl_sa") for s in range(3))
+    assert all(r[3] for r in results.values())  # every seed reused
 
 
 def test_children_get_the_environment_the_parent_had(monkeypatch):
