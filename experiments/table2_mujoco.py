@@ -3,7 +3,7 @@ at the final evaluation, at an equal env-step budget and at an equal wall-clock 
 sample-efficiency claim checked from the runs' metrics.
 
     python -m experiments.table2_mujoco [--envs halfcheetah,ant] [--seeds 5] [--only KEY,...] [--quick]
-        [--preset cpu|gpu|paper|ours|tiny] [--iterations N] [--max-minutes M] [--parallel K] [--reuse]
+        [--preset cpu|gpu|paper|ours|tiny] [--iterations N] [--max-minutes M] [--parallel K] [--sweep] [--reuse]
         [--step-budget STEPS] [--wall-budget SECONDS] [--runs-dir runs/table2] [--out docs/results/table2.json]
         [--plot-only] [--dry-run] [-- EXTRA CLI FLAGS]
 
@@ -24,10 +24,13 @@ A run is `python -m mairl_jax.cli --env ENV --algo A --reward-input R --seed S -
 --force-new --preset P [row flags] [--train.iterations N] [--train.max-minutes M] [EXTRA]`. P is --preset, or
 `tiny` with --quick, or else the CLI's own choice for this machine (`cpu` on a CPU, `gpu` on an accelerator: found
 in a child process, so this process never holds the accelerator). `--max-minutes M` is the equal wall-clock budget
-(every run stops at the first chunk boundary past M minutes). `--parallel K` runs K CLI processes at a time.
+(every run stops at the first chunk boundary past M minutes); `--iterations N` sets every run's but BC's (its
+iterations are gradient steps). `--parallel K` runs K processes at a time. With `--sweep` a row whose algorithm
+sweeps is one `python -m mairl_jax.sweep --seeds N ...` of the same flags (all its seeds in one program).
 `--reuse` reads back every run whose summary.json exists and whose config.json is the config its command gives
-(the run dir's place aside), instead of rerunning it: a table can be assembled from runs made elsewhere (a GPU
-machine's RUNS brought back; pass the same --preset / --iterations / --max-minutes / extra flags). After a run
+(the run dir's place aside; a swept row only if all its seeds are), instead of rerunning it: a table can be
+assembled from runs made elsewhere (a GPU machine's RUNS brought back; pass the same --preset / --iterations /
+--max-minutes / extra flags). After a run
 this script writes RUN/table2_provenance.json (device, commit, command, process seconds), so each row says
 where its runs ran; a run without one says `unknown`.
 
@@ -49,11 +52,13 @@ Outputs (--out, default docs/results/table2.json, and .md / .png beside it):
     seeds, min-max band).
 Producing the table (5 seeds, both envs, 100 runs):
     CPU:  python -m experiments.table2_mujoco --seeds 5 --max-minutes 20 --parallel 2 --step-budget 2000000
-    GPU:  python -m experiments.table2_mujoco --seeds 5 --preset gpu --max-minutes 20 --step-budget 2000000
-          (one GPU: --parallel 1, or --parallel 2 with XLA_PYTHON_CLIENT_MEM_FRACTION=0.45: each run otherwise
-          preallocates 75 % of the card); then, with RUNS brought back, the same command plus `--reuse` assembles
-          the table wherever it is run (the rows keep the GPU's device string). CPU: about 17 h (100 runs of 20
-          minutes, two at a time).
+          (about 17 h: 100 runs of 20 minutes, two at a time)
+    GPU:  python -m experiments.table2_mujoco --seeds 5 --sweep --preset gpu --iterations N [--max-minutes M]
+          --sweep runs each row whose algorithm sweeps (all but BC) as ONE program of all its seeds (mairl_jax.sweep;
+          seed S's files in RUNS/ENV/NAME-RI/base/seed_S); keep --parallel 1: rows as processes side by side on one
+          card made no more progress in sum (docs/RESULTS.md, Table II). experiments/commands/table2_gpu.txt is the
+          GPU machine's list. Then, with RUNS brought back, the same command plus `--reuse` assembles the table
+          wherever it is run (the rows keep the GPU's device string; BC can run there, on a CPU).
 
 Every row's config is first checked as the CLI checks it (validate.check_config): a row it refuses is a warning on
 stderr, dry run included (mairl_control's `--disc.lr 0` while validate wants disc.lr > 0).
