@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import SLOW
+
 SEEDS = 2
 DEVICES = 2  # two CPU devices: the mesh, one seed per device, padding and the unsharded vmap (cheap on CI)
 ITERATIONS = 10
@@ -128,6 +130,9 @@ def _worker_single(out: Path) -> None:
         singles[k] = _record(algo, state)
         timings[f"single_{k}"] = time.time() - t0
     _save(out / "single.npz", singles)
+    if not os.environ.get("MAIRL_SLOW_TESTS"):  # test_sharded_matches_unsharded_vmap is slow-only
+        (out / "timings_single.json").write_text(json.dumps(timings))
+        return
 
     t0 = time.time()
     program = SeedSweep(algo, expert, SEEDS, jax.devices()[:1])
@@ -214,6 +219,10 @@ def test_sharded_sweep_matches_single_runs(runs):
         assert config["seed"] == k
 
 
+# Slow-only, for the CI budget: the one-device vmapped program against single runs is in CI through
+# test_adversarial_ppo_sweeps_like_single_runs (GAN-GCL), and MAIRL's one-device sweep through test_reliability's
+# sweep cases; this adds MAIRL's sharded-vs-unsharded equality (one more compile of the vmapped chunk).
+@SLOW
 def test_sharded_matches_unsharded_vmap(runs):
     sharded, unsharded = _load(runs / "sharded.npz"), _load(runs / "unsharded.npz")
     assert sorted(unsharded) == list(range(SEEDS))
