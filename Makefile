@@ -19,8 +19,7 @@ FAST_XLA := --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_pass
 $(BIN)/.installed: pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	# --no-compile: bytecode is written on first import, for the modules used (the install takes ~40 % less time)
-	$(BIN)/pip install -q --no-compile -e ".[mujoco,test,import]"
+	$(BIN)/pip install -q -e ".[mujoco,test,import]"
 	touch $@
 
 venv: $(BIN)/.installed
