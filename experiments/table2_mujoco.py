@@ -144,7 +144,7 @@ def swept(row: Row, args) -> bool:
     """With --sweep, a row whose algorithm has a vmappable program runs all its seeds as one sweep."""
     from mairl_jax import algos
 
-    return bool(getattr(args, "sweep", False)) and algos.supports(row.algo, algos.SWEEP)
+    return args.sweep and algos.supports(row.algo, algos.SWEEP)
 
 
 def sweep_root(args, env: str, row: Row) -> Path:
