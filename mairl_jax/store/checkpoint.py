@@ -57,10 +57,9 @@ from typing import Any
 from mairl_jax.store.digest import state_digest
 # A module-level name, looked up at each save: tests replace it to crash or observe the sidecar write.
 from mairl_jax.store.fsio import atomic_write_text as _atomic_write_text
-from mairl_jax.store.fsio import fsync_dir, one_line, to_jsonable
+from mairl_jax.store.fsio import fsync_dir, one_line, step_numbers, to_jsonable
 from mairl_jax.store.orbax_tree import TreeCheckpointer, TreeReadError
 
-_STEP_RE = re.compile(r"^step_(\d+)$")
 _STATE = "state"
 _SIDECAR = "meta.json"
 _STAGING_PREFIX = ".staging-"
@@ -151,12 +150,7 @@ class CheckpointStore:
 
     def steps(self) -> list[int]:
         """Committed step numbers on disk, ascending (contents not verified)."""
-        found = []
-        for entry in self.directory.iterdir():
-            m = _STEP_RE.match(entry.name)
-            if m and entry.is_dir():
-                found.append(int(m.group(1)))
-        return sorted(found)
+        return step_numbers(self.directory)
 
     def _read_sidecar(self, step: int) -> dict:
         """Parse a step's sidecar; raise CheckpointError if missing or malformed."""

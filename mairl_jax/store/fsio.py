@@ -1,16 +1,27 @@
-"""Durable small-file writes and one-line error text, shared by the checkpoint store and the run directory.
+"""Durable small-file writes, one-line error text and the checkpoint step listing, shared by the checkpoint
+store and the run directory.
 
 Assumes a local POSIX file system: a rename is atomic, and an fsync of the parent directory makes it durable.
 """
 from __future__ import annotations
 
 import os
+import re
 import uuid
 from pathlib import Path
 from typing import Any
 
 import jax
 import numpy as np
+
+_STEP_DIR = re.compile(r"^step_(\d+)$")
+
+
+def step_numbers(directory: Path) -> list[int]:
+    """The N of every `step_N` subdirectory of `directory` (a checkpoints/ dir), ascending; OSError if it cannot
+    be listed."""
+    return sorted(int(m.group(1)) for p in Path(directory).iterdir()
+                  if (m := _STEP_DIR.match(p.name)) and p.is_dir())
 
 
 def one_line(exc: BaseException, limit: int = 300) -> str:

@@ -23,14 +23,13 @@ import errno
 import fcntl
 import json
 import os
-import re
 import shutil
 import signal
 from pathlib import Path
 from typing import Any, Optional
 
 from mairl_jax.config import RETIRED, Config, flatten, to_dict
-from mairl_jax.store.fsio import atomic_write_text, one_line
+from mairl_jax.store.fsio import atomic_write_text, one_line, step_numbers
 
 _CONFIG = "config.json"
 EXTENDING = ".extending.json"  # an extend's undo record (`settle_extension`); cli.RunDirGuard restores it too
@@ -38,7 +37,6 @@ _MISSING = object()
 EXTENDABLE = ("train.iterations",)  # config keys a rerun may raise: the run goes on from its last checkpoint
 NOT_COMPARED = ("run_dir", "config.run_dir")  # where a run is (a single run's, a sweep point's record) is not what
 _LOCK = ".lock"
-_STEP = re.compile(r"^step_\d+$")
 _HELD: dict[str, int] = {}  # resolved run dir -> the fd of its flock'ed .lock (this process)
 # Testing aid (tests/test_run_extend.py): SIGKILL this process right after an extend rewrote config.json, the
 # moment at which an extend's kill once left the raised count behind. An environment variable: in no config.
@@ -97,9 +95,8 @@ def release(run_dir: str | os.PathLike | None = None) -> None:
 
 def checkpoint_steps(run_dir: str | os.PathLike) -> list[int]:
     """The committed steps (iterations) under run_dir/checkpoints, ascending (contents not verified)."""
-    ckpt = Path(run_dir) / "checkpoints"
     try:
-        return sorted(int(p.name[5:]) for p in ckpt.iterdir() if _STEP.match(p.name) and p.is_dir())
+        return step_numbers(Path(run_dir) / "checkpoints")
     except OSError:
         return []
 
