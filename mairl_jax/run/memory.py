@@ -184,25 +184,23 @@ def _sizes(stats: Any) -> Optional[dict[str, int]]:
     return out
 
 
-def compiled_refusal(sizes: Optional[dict[str, int]], available: int, what: str,
-                     program: str = "the training chunk", flags: str = CHUNK_FLAGS) -> Optional[str]:
+def compiled_refusal(sizes: Optional[dict[str, int]], available: int, what: str) -> Optional[str]:
     """The one-line refusal if sizes["total"] (compiled_bytes) exceeds `available` bytes, else None (also for
     sizes None: nothing to check)."""
     if sizes is None or sizes["total"] <= available:
         return None
-    return (f"{program} needs {show(sizes['total'])} once compiled (arguments {show(sizes['arguments'])}, outputs "
+    return (f"the training chunk needs {show(sizes['total'])} once compiled (arguments {show(sizes['arguments'])}, outputs "
             f"{show(sizes['outputs'])}, XLA temporaries {show(sizes['temporaries'])}) but the device has "
-            f"{show(available)} ({what}); lower {flags}")
+            f"{show(available)} ({what}); lower {CHUNK_FLAGS}")
 
 
-def check_compiled(compiled: Any, available: Optional[tuple[int, str]] = None,
-                   program: str = "the training chunk", flags: str = CHUNK_FLAGS) -> None:
+def check_compiled(compiled: Any, available: Optional[tuple[int, str]] = None) -> None:
     """Raises DoesNotFit (one line) if the compiled program cannot fit the device (device_bytes, or `available`
     = (bytes, what)); nothing to check where the backend gives no memory analysis. Call it after compile and
     before the first call: nothing has run yet."""
     sizes = compiled_bytes(compiled)
     if sizes is None:
         return
-    message = compiled_refusal(sizes, *(available or device_bytes()), program=program, flags=flags)
+    message = compiled_refusal(sizes, *(available or device_bytes()))
     if message is not None:
         raise DoesNotFit(message)
